@@ -1,0 +1,31 @@
+"""Benchmarks: ``python -m lipsync.bench NAME [options]`` writes ``results/bench/NAME.json``.
+
+Each benchmark is a module ``lipsync.bench.NAME`` with a ``main(argv)`` function that
+returns a JSON-serialisable dict; medians over repeats, measured on this machine.
+"""
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+
+def machine_info():
+    """Describe the machine a benchmark ran on (cores, Python, date)."""
+    return {
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+def write_result(name, result, out_dir="results/bench"):
+    """Write ``result`` (a dict) as ``out_dir/name.json`` and return the path."""
+    from lipsync.atomic import write_text
+
+    path = Path(out_dir) / f"{name}.json"
+    payload = {"benchmark": name, "machine": machine_info(), **result}
+    write_text(path, json.dumps(payload, indent=2, default=float) + "\n")
+    return path

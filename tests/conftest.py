@@ -1,0 +1,34 @@
+"""Shared fixtures: where the real data lives, and skips where it is absent."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _shared_data():
+    env = os.environ.get("LIPSYNC_DATA")
+    if env:
+        return Path(env)
+    return REPO.parent / "shared" / "data"
+
+
+SHARED_DATA = _shared_data()
+GRID_DIR = SHARED_DATA / "grid_s1"
+ICT_DIR = SHARED_DATA / "ict_facekit"
+
+
+@pytest.fixture(scope="session")
+def grid_dir():
+    if not (GRID_DIR / "video").is_dir():
+        pytest.skip(f"GRID s1 data not found at {GRID_DIR} (set LIPSYNC_DATA to the shared data folder)")
+    return GRID_DIR
+
+
+@pytest.fixture(scope="session")
+def ict_dir():
+    if not (ICT_DIR / "FaceXModel").is_dir():
+        pytest.skip(f"ICT-FaceKit data not found at {ICT_DIR} (set LIPSYNC_DATA to the shared data folder)")
+    return ICT_DIR
