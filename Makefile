@@ -8,7 +8,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 UV_VERSION := 0.13.14
 # Debian packages the wheels need at run time (EGL for headless rendering).
-DEBIAN_PACKAGES :=
+DEBIAN_PACKAGES := libgl1 libegl1 libegl-mesa0 libgl1-mesa-dri
 STAMP := $(VENV)/.installed
 
 .PHONY: env run test bench clean

@@ -1,12 +1,14 @@
 # lipsync: learn an actor's visual speech from video, animate a 3D character.
 # `snakemake --profile profiles/default` builds everything; see README.md.
 
+import os
+
 from snakemake.utils import min_version, validate
 
 min_version("9.0")
 
 
-configfile: "config.yaml"
+configfile: os.path.join(workflow.basedir, "config.yaml")
 
 
 validate(config, "workflow/schemas/config.schema.yaml")
@@ -16,10 +18,32 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/demo.smk"
 include: "workflow/rules/extract_frames.smk"
 include: "workflow/rules/align_phonemes.smk"
+include: "workflow/rules/keyshapes.smk"
+include: "workflow/rules/sculpt.smk"
+include: "workflow/rules/crossmap.smk"
+include: "workflow/rules/phoneme_model.smk"
+include: "workflow/rules/utterances.smk"
+include: "workflow/rules/export_usd.smk"
+
+
+def final_outputs():
+    outputs = [
+        rules.keyshapes.output.metrics,
+        *expand(f"{RESULTS}/crossmap/{{character}}/metrics.json", character=CHARACTERS),
+        *expand(f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}", character=CHARACTERS, utt=UTTERANCES),
+    ]
+    if config["export"]["weights_csv"]:
+        outputs += expand(f"{RESULTS}/weights_export/{{character}}/{{utt}}.csv", character=CHARACTERS, utt=UTTERANCES)
+    if config["export"]["arkit_weights"]:
+        outputs += expand(
+            f"{RESULTS}/weights_export/{{character}}/{{utt}}.arkit.csv", character=ARKIT_CHARACTERS, utt=UTTERANCES
+        )
+    if config["preview"]["enabled"]:
+        outputs += expand(f"{RESULTS}/preview/{{character}}/{{utt}}.mp4", character=CHARACTERS, utt=UTTERANCES)
+    return outputs
 
 
 rule all:
     default_target: True
     input:
-        expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
-        expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
+        final_outputs(),

@@ -61,7 +61,9 @@ lines, so UVs and groups survive), ``weights.tsv`` (arkit: one row per key-shape
 ``sculpts:`` block to paste).
 
 Sculpts file (:func:`save_sculpts` / :func:`load_sculpts`, NPZ): ``sculpts`` (K, n, 3) float,
-``faces`` (m, 3) int, ``anchors`` (a,) int, ``controls`` (c,) int, ``refined`` (K,) bool,
+``faces`` (m, 3) int, ``rest`` (n, 3) float, ``face_vertex_counts`` (p,) int and
+``face_vertex_indices`` (sum of counts,) int (the original polygons, for export), ``name`` () str, ``landmarks`` (68,) int (iBUG-68
+vertex ids, empty if unknown), ``anchors`` (a,) int, ``controls`` (c,) int, ``refined`` (K,) bool,
 ``neutral_index`` () int, ``meters_per_unit`` () float, ``weights`` (K, B) float and
 ``weight_names`` (B,) str (arkit drafts; empty otherwise).
 """
@@ -409,6 +411,83 @@ def load_character(path, keyshapes=None):
         raise InputError(f"vertices {both[:5].tolist()} are both anchors and controls", path)
     character.sculpts = _resolve_sculpts(doc.get("sculpts"), resolve)
     return character
+
+
+def character_files(path):
+    """Every file a character definition reads: YAML, meshes, index file, sculpts.
+
+    Cheap (parses the YAML, reads no mesh): the workflow lists these as inputs so that
+    editing any of them (e.g. a refined sculpt) reruns what depends on the character.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``character.yaml`` or its folder; ``"performer"`` has no files.
+
+    Returns
+    -------
+    list of Path
+        Existing files only; :func:`load_character` reports missing ones.
+    """
+    import glob
+
+    import yaml
+
+    if str(path) == "performer":
+        return []
+    path = Path(path)
+    if path.is_dir():
+        path = path / "character.yaml"
+    if not path.is_file():
+        raise InputError("character file not found", path)
+    doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    folder = path.resolve().parent
+    data_root = doc.get("data_root")
+    if data_root is not None:
+        data_root = _expand(data_root, folder, None, path)
+    resolve = lambda v: _expand(v, folder, data_root, path)  # noqa: E731
+    files = [path]
+    for key in ("rest_mesh", "index_file"):
+        if isinstance(doc.get(key), str):
+            files.append(resolve(doc[key]))
+    drafting = doc.get("drafting") or {}
+    if drafting.get("method") == "arkit" and "folder" in drafting:
+        blend_folder = resolve(drafting["folder"])
+        files += [blend_folder / f"{name}.obj" for name in drafting.get("names", [])]
+    sculpts = doc.get("sculpts")
+    if isinstance(sculpts, list):
+        files += [resolve(p) for p in sculpts]
+    elif isinstance(sculpts, dict):
+        files += [resolve(p) for p in sculpts.values()]
+    elif isinstance(sculpts, str):
+        files += [Path(p) for p in sorted(glob.glob(str(folder / sculpts.replace("{index}", "*"))))]
+    return [f for f in files if Path(f).is_file()]
+
+
+def _character_doc(path):
+    import yaml
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "character.yaml"
+    if not path.is_file():
+        raise InputError("character file not found", path)
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict) or not isinstance(doc.get("name"), str):
+        raise InputError("character file breaks its schema at name: a name is required", path)
+    return doc
+
+
+def character_name(path):
+    """The ``name`` of a character (``"performer"`` for the built-in one), from its YAML."""
+    return "performer" if str(path) == "performer" else _character_doc(path)["name"]
+
+
+def character_drafting(path):
+    """The drafting method of a character (``"performer"``, ``"arkit"`` or None)."""
+    if str(path) == "performer":
+        return "performer"
+    return (_character_doc(path).get("drafting") or {}).get("method")
 
 
 def _resolve_sculpts(spec, resolve):
@@ -913,7 +992,12 @@ def save_sculpts(path, character, sculpts, refined, neutral_index, weights=None,
     from lipsync.atomic import save_npz
 
     save_npz(path, sculpts=np.asarray(sculpts, dtype=float), faces=character.faces,
-             anchors=character.anchors, controls=character.controls,
+             rest=np.asarray(character.rest_V, dtype=float),
+             face_vertex_counts=np.asarray(character.face_vertex_counts),
+             face_vertex_indices=np.asarray(character.face_vertex_indices),
+             name=np.asarray(character.name), anchors=character.anchors,
+             landmarks=np.zeros(0, dtype=np.int64) if character.landmarks is None
+             else np.asarray(character.landmarks), controls=character.controls,
              refined=np.asarray(refined, dtype=bool), neutral_index=np.asarray(neutral_index),
              meters_per_unit=np.asarray(character.meters_per_unit),
              weights=np.zeros((len(sculpts), 0)) if weights is None else np.asarray(weights),
@@ -928,8 +1012,9 @@ def load_sculpts(path):
     InputError
         Unreadable file or missing fields.
     """
-    fields = ("sculpts", "faces", "anchors", "controls", "refined", "neutral_index",
-              "meters_per_unit", "weights", "weight_names")
+    fields = ("sculpts", "faces", "rest", "face_vertex_counts", "face_vertex_indices", "name",
+              "landmarks", "anchors", "controls", "refined", "neutral_index", "meters_per_unit", "weights",
+              "weight_names")
     try:
         with np.load(path, allow_pickle=False) as npz:
             out = {k: npz[k] for k in fields}

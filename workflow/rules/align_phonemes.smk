@@ -17,6 +17,7 @@ rule align_phonemes:
         textgrid=f"{RESULTS}/alignment/{{clip}}.TextGrid",
         labels=f"{RESULTS}/alignment/{{clip}}.labels.tsv",
     params:
+        code=code_hash("align_phonemes"),
         transcript=lambda wc: TRAINING[wc.clip].transcript,
     log:
         f"{RESULTS}/logs/align_phonemes/{{clip}}.log",

@@ -1,27 +1,59 @@
-# Shared definitions: the results folder and the training clips from the sheet.
+# Shared definitions: the results folder, the training clips, code hashes.
 
 import pandas as pd
 
+from lipsync.provenance import source_hash
 from lipsync.sheets import TrainingClip, read_training_sheet
 
 RESULTS = config["results"]
+
+# The lipsync modules each rule runs; their source hash is a parameter of the rule,
+# so that a library change reruns exactly the rules that use it.
+RULE_MODULES = {
+    "demo": ("demo", "tts", "arpabet", "audio", "atomic"),
+    "extract_frames": ("video", "tracking", "landmarks", "audio", "atomic"),
+    "align_phonemes": ("alignment", "arpabet", "audio", "atomic"),
+    "keyshapes": ("keyshapes", "features", "blendfit", "contact_sheet", "landmarks", "atomic"),
+    "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "atomic"),
+    "sculpt": ("characters", "meshes", "render", "landmarks", "keyshapes", "features", "data", "atomic"),
+    "crossmap": ("crossmap", "characters", "meshik", "deformation", "meshes", "blendfit", "atomic"),
+    "phoneme_model": ("phonemes", "synthesis", "alignment", "arpabet", "data", "atomic"),
+    "align_utterance": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
+    "synthesize": ("synthesis", "phonemes", "alignment", "arpabet", "atomic"),
+    "export_usd": ("usd_export", "meshik", "deformation", "weights_export", "crossmap", "atomic"),
+    "preview": ("render", "preview", "usd_export", "atomic"),
+    "evaluate": ("evaluation", "phonemes", "synthesis", "alignment", "landmarks", "atomic"),
+    "report": ("report", "atomic"),
+}
+
+
+def code_hash(rule_name):
+    return source_hash(*RULE_MODULES[rule_name])
+
+
+def _demo_clips():
+    from lipsync.demo.corpus import clip_id, transcript_text
+    from lipsync.demo.sentences import TRAINING as sentences
+
+    limit = config["demo"]["sentences"]
+    chosen = sentences if limit is None else sentences[:limit]
+    return {clip_id(i): transcript_text(s) for i, s in enumerate(chosen)}
 
 
 def _training_clips():
     sheet = config["training"]["sheet"]
     if sheet == "demo":
-        from lipsync.demo.sentences import training_sentences
-
-        limit = config["demo"]["sentences"]
         return {
             clip: TrainingClip(clip=clip, video=f"{RESULTS}/demo/video/{clip}.mp4", transcript=text)
-            for clip, text in training_sentences(limit)
+            for clip, text in DEMO_TRANSCRIPTS.items()
         }
     frame = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
     validate(frame, "../schemas/train_sheet.schema.yaml")
     return {c.clip: c for c in read_training_sheet(sheet)}
 
 
+DEMO_TRANSCRIPTS = _demo_clips()
+DEMO_CLIPS = list(DEMO_TRANSCRIPTS)
 TRAINING = _training_clips()
 CLIPS = list(TRAINING)
 
@@ -32,3 +64,39 @@ def clip_video(wildcards):
 
 wildcard_constraints:
     clip="[A-Za-z0-9_.-]+",
+
+
+# ---------------------------------------------------------------- characters
+from lipsync.characters import character_drafting, character_files, character_name
+
+CHARACTERS = {character_name(spec): spec for spec in config["characters"]}
+ARKIT_CHARACTERS = [name for name, spec in CHARACTERS.items() if character_drafting(spec) == "arkit"]
+
+
+def character_inputs(wildcards):
+    return [str(p) for p in character_files(CHARACTERS[wildcards.character])]
+
+
+wildcard_constraints:
+    character="[A-Za-z0-9_.-]+",
+
+
+# ---------------------------------------------------------------- utterances
+from lipsync.sheets import Utterance, read_utterance_sheet
+
+
+def _utterances():
+    sheet = config["utterances"]["sheet"]
+    if sheet == "demo":
+        from lipsync.demo.sentences import NOVEL
+
+        ids = [f"novel_{k + 1:02d}" for k in range(len(NOVEL))]
+        return {i: Utterance(id=i, kind="text", text=t) for i, t in zip(ids, NOVEL)}
+    return {u.id: u for u in read_utterance_sheet(sheet)}
+
+
+UTTERANCES = _utterances()
+
+
+wildcard_constraints:
+    utt="[A-Za-z0-9_.-]+",

@@ -6,6 +6,7 @@ rule extract_frames:
         frames=f"{RESULTS}/frames/{{clip}}.npz",
         wav=f"{RESULTS}/audio/{{clip}}.wav",
     params:
+        code=code_hash("extract_frames"),
         tracking=config["tracking"],
     log:
         f"{RESULTS}/logs/extract_frames/{{clip}}.log",

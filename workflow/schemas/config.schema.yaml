@@ -52,3 +52,110 @@ properties:
         type: integer
         minimum: 8
         default: 96
+  keyshapes:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      features:
+        enum: [landmarks, appearance, both]
+        default: landmarks
+        description: frame features for Affinity Propagation and the NNLS fit
+      appearance_components:
+        type: integer
+        minimum: 1
+        default: 20
+        description: PCA components of the mouth crops (appearance features)
+      damping:
+        type: number
+        exclusiveMinimum: 0.5
+        exclusiveMaximum: 1
+        default: 0.9
+      max_iter:
+        type: integer
+        minimum: 10
+        default: 1000
+      preference:
+        type: [number, string, "null"]
+        default: null
+        description: AP preference (null = the library default)
+      random_state:
+        type: integer
+        default: 0
+  characters:
+    type: array
+    minItems: 1
+    default: [performer]
+    items:
+      type: string
+    description: >
+      characters to animate: "performer" (the actor's own face) or the path of a
+      character YAML (see characters/ict_facekit/character.yaml)
+  utterances:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      sheet:
+        type: string
+        default: demo
+        description: '"demo" (the demo corpus novel lines) or the path of an utterance sheet TSV'
+  synthesis:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      fps:
+        type: number
+        exclusiveMinimum: 0
+        default: 30
+        description: output frame rate (frames per second)
+      lambda:
+        type: [number, string]
+        default: auto
+        description: smoothness weight, or "auto" (cross-validated over training clips)
+      order:
+        enum: [1, 2]
+        default: 1
+        description: order of the difference operator W in the smoothness term
+      min_frames:
+        type: integer
+        minimum: 1
+        default: 10
+        description: phonemes with fewer training frames use their viseme class
+  export:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      format:
+        enum: [usdc, usda, usdz]
+        default: usdc
+      blendshapes:
+        type: boolean
+        default: true
+        description: also write the animation as UsdSkel blendshapes
+      weights_csv:
+        type: boolean
+        default: true
+        description: per-frame blend weights as CSV keyed by sculpt name
+      arkit_weights:
+        type: boolean
+        default: true
+        description: ARKit-named weights per frame, for characters drafted from an ARKit rig
+  preview:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      enabled:
+        type: boolean
+        default: true
+      width:
+        type: integer
+        minimum: 64
+        default: 512
+      height:
+        type: integer
+        minimum: 64
+        default: 512

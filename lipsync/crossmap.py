@@ -1,0 +1,183 @@
+"""Cross-mapping: the training performance onto the character, through MeshIK.
+
+For every training frame j the NNLS weights w_j over the key-shapes (Eq. 1) give control
+vertex targets ``c_neutral + sum_i w_ij (c_i - c_neutral)`` on the character's sculpts
+(:func:`lipsync.characters.control_targets`: NNLS weights need not sum to one, and the
+shortfall goes to the neutral sculpt). MeshIK (Sumner et al. 2005) then finds the mesh whose
+control vertices sit on those targets and that lies in the nonlinear span of the sculpts,
+and its blend weights: the MeshIK weights that the phoneme model learns from.
+
+Cross-mapping table (TSV, one per clip and character): ``frame``, ``time`` (s), ``valid``
+(0/1), ``w_0`` .. ``w_{K-1}`` (MeshIK weights, NaN on invalid frames), ``iterations``
+(Gauss-Newton), ``control_error`` (largest control-vertex distance from its target, mesh
+units), ``nnls_change`` (max |MeshIK w - NNLS w| over the key-shapes).
+"""
+
+import numpy as np
+
+from lipsync.errors import InputError
+
+
+def build_meshik(sculpts_file):
+    """A :class:`lipsync.meshik.MeshIK` over a character's sculpts.
+
+    Parameters
+    ----------
+    sculpts_file : mapping
+        As returned by :func:`lipsync.characters.load_sculpts`.
+
+    Returns
+    -------
+    lipsync.meshik.MeshIK
+        Examples: the K sculpts; rest: the character's rest mesh; anchors: its rigid
+        vertices (components without any are anchored automatically).
+    """
+    from lipsync.meshik import MeshIK
+
+    return MeshIK(
+        sculpts_file["rest"], sculpts_file["faces"], sculpts_file["sculpts"],
+        anchors=sculpts_file["anchors"], name=str(sculpts_file["name"]),
+    )
+
+
+def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
+    """MeshIK weights of every frame of one clip.
+
+    Parameters
+    ----------
+    ik : lipsync.meshik.MeshIK
+        From :func:`build_meshik` (built once per character).
+    sculpts_file : mapping
+        The character's sculpts (:func:`lipsync.characters.load_sculpts`).
+    nnls_weights : (T, K) float
+        NNLS weights of the clip; rows of NaN mark invalid frames.
+    tol, max_iter
+        Gauss-Newton stopping (:meth:`lipsync.meshik.MeshIK.solve`).
+
+    Returns
+    -------
+    dict
+        ``weights`` (T, K), ``valid`` (T,) bool, ``iterations`` (T,) int,
+        ``control_error`` (T,) float, ``nnls_change`` (T,) float; NaN where invalid.
+    """
+    from lipsync.characters import control_targets
+
+    W = np.asarray(nnls_weights, dtype=float)
+    K = len(sculpts_file["sculpts"])
+    if W.ndim != 2 or W.shape[1] != K:
+        raise InputError(f"weights have shape {W.shape}, the character has {K} sculpts", "crossmap")
+    valid = np.isfinite(W).all(axis=1)
+    T = len(W)
+    out = {
+        "weights": np.full((T, K), np.nan),
+        "valid": valid,
+        "iterations": np.zeros(T, dtype=int),
+        "control_error": np.full(T, np.nan),
+        "nnls_change": np.full(T, np.nan),
+    }
+    if not valid.any():
+        return out
+    controls = sculpts_file["controls"]
+    targets = control_targets(W[valid], sculpts_file["sculpts"], controls, int(sculpts_file["neutral_index"]))
+    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=False)
+    out["weights"][valid] = result.weights
+    out["iterations"][valid] = result.iterations
+    out["control_error"][valid] = result.control_error
+    out["nnls_change"][valid] = np.abs(result.weights - W[valid]).max(axis=1)
+    return out
+
+
+def crossmap_table(times, result):
+    """The cross-mapping TSV table (module docstring) as a pandas DataFrame."""
+    import pandas as pd
+
+    W = result["weights"]
+    table = {"frame": np.arange(len(W)), "time": np.asarray(times, dtype=float),
+             "valid": result["valid"].astype(int)}
+    table.update({f"w_{i}": W[:, i] for i in range(W.shape[1])})
+    table.update(iterations=result["iterations"], control_error=result["control_error"],
+                 nnls_change=result["nnls_change"])
+    return pd.DataFrame(table)
+
+
+def crossmap_summary(results, mouth_width):
+    """Metrics over all clips: iterations, control residual, change from NNLS.
+
+    Parameters
+    ----------
+    results : list of dict
+        :func:`crossmap_weights` outputs.
+    mouth_width : float
+        The character's mouth width (mesh units), to express residuals relatively.
+    """
+    valid = np.concatenate([r["valid"] for r in results])
+    its = np.concatenate([r["iterations"] for r in results])[valid]
+    err = np.concatenate([r["control_error"] for r in results])[valid]
+    change = np.concatenate([r["nnls_change"] for r in results])[valid]
+    return {
+        "frames": int(valid.sum()),
+        "median_iterations": float(np.median(its)),
+        "control_error_median": float(np.median(err)),
+        "control_error_p95": float(np.percentile(err, 95)),
+        "control_error_median_rel_mouth": float(np.median(err) / mouth_width),
+        "control_error_p95_rel_mouth": float(np.percentile(err, 95) / mouth_width),
+        "median_nnls_change": float(np.median(change)),
+        "mouth_width": float(mouth_width),
+    }
+
+
+def mouth_width(sculpts_file):
+    """Distance between the character's mouth corners on the neutral sculpt (mesh units).
+
+    The corners are iBUG-68 points 48 and 54 of the character's landmarks; without
+    landmarks, the two control vertices farthest apart left to right.
+    """
+    neutral = sculpts_file["sculpts"][int(sculpts_file["neutral_index"])]
+    landmarks = sculpts_file["landmarks"]
+    if len(landmarks) == 68:
+        return float(np.linalg.norm(neutral[landmarks[48]] - neutral[landmarks[54]]))
+    xs = neutral[sculpts_file["controls"], 0]
+    return float(xs.max() - xs.min())
+
+
+def read_crossmap(path):
+    """Read a cross-mapping TSV: ``(table, W (T, K), valid (T,) bool)``."""
+    import pandas as pd
+
+    try:
+        table = pd.read_csv(path, sep="\t")
+    except (OSError, ValueError) as exc:
+        raise InputError(f"not a readable cross-mapping table: {exc}", path) from exc
+    cols = sorted((c for c in table.columns if c.startswith("w_")), key=lambda c: int(c[2:]))
+    if not cols or "valid" not in table:
+        raise InputError("cross-mapping table lacks valid / w_* columns", path)
+    return table, table[cols].to_numpy(float), table["valid"].to_numpy(bool)
+
+
+def fill_invalid(W, valid):
+    """Fill the rows of invalid frames by linear interpolation in time (edges held).
+
+    Parameters
+    ----------
+    W : (T, K) float
+    valid : (T,) bool
+        At least one True.
+
+    Returns
+    -------
+    (T, K) float
+        A copy; valid rows unchanged.
+    """
+    W = np.array(W, dtype=float)
+    t = np.arange(len(W))
+    if not valid.any():
+        raise InputError("no valid frame to interpolate from", "crossmap")
+    for k in range(W.shape[1]):
+        W[~valid, k] = np.interp(t[~valid], t[valid], W[valid, k])
+    return W
+
+
+def clip_fps(times):
+    """Frame rate of a clip from its frame times (s): the median frame step inverted."""
+    steps = np.diff(np.asarray(times, dtype=float))
+    return float(1.0 / np.median(steps))

@@ -1,0 +1,21 @@
+"""Rule sculpt: key-shapes + character -> sculpts NPZ, sculpt sheet, sculpt request folder."""
+
+from lipsync.characters import (
+    character_sculpts, draft_sculpts, load_character, save_sculpts, sculpt_sheet, write_sculpt_request,
+)
+from lipsync.keyshapes import load_keyshapes
+from lipsync.runlog import logged
+
+with logged(snakemake.log[0]) as log:
+    keyshapes = load_keyshapes(snakemake.input.keyshapes)
+    character = load_character(snakemake.params.spec, keyshapes=keyshapes)
+    drafts, weights, names = draft_sculpts(character, keyshapes)
+    sculpts, refined = character_sculpts(character, keyshapes, drafts=drafts)
+    log.info("%s: %d sculpts, %d refined by the artist", character.name, len(sculpts), int(refined.sum()))
+    sculpt_sheet(snakemake.output.sheet, keyshapes, sculpts, character.faces, vertex_ids=character.controls)
+    write_sculpt_request(
+        snakemake.output.request, character, keyshapes, drafts, weights=weights, names=names,
+        contact_sheet_png=snakemake.input.contact_sheet, sculpt_sheet_png=snakemake.output.sheet,
+    )
+    save_sculpts(snakemake.output.sculpts, character, sculpts, refined, keyshapes.neutral_index_,
+                 weights=weights, names=names)
