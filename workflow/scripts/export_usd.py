@@ -8,13 +8,14 @@ from lipsync.crossmap import build_meshik
 from lipsync.provenance import file_hash
 from lipsync.runlog import logged
 from lipsync.usd_export import write_animated_mesh
+from lipsync.weights_export import sculpt_names
 
 with logged(snakemake.log[0]) as log:
     opts = snakemake.params.export
     sculpts = load_sculpts(snakemake.input.sculpts)
     trajectory = np.load(snakemake.input.trajectory)
     weights, fps = trajectory["weights"], float(trajectory["fps"])
-    names = [f"keyshape_{k:02d}" for k in range(len(sculpts["sculpts"]))]
+    names = sculpt_names(len(sculpts["sculpts"]))
     points = build_meshik(sculpts).blend(weights)
     blendshapes = dict(zip(names, sculpts["sculpts"])) if opts["blendshapes"] else None
     write_animated_mesh(
