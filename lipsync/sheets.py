@@ -224,16 +224,6 @@ def read_utterance_sheet(path, check_files=True):
     return utterances
 
 
-def grid_transcript(align_path):
-    """The words of a GRID ``.align`` file without ``sil``, as one string."""
-    words = []
-    for raw in Path(align_path).read_text().splitlines():
-        parts = raw.split()
-        if len(parts) == 3 and parts[2] != "sil":
-            words.append(parts[2])
-    return " ".join(words)
-
-
 def write_grid_sheet(folder, out, with_alignment=True, clips=None):
     """Write a training sheet for a folder of GRID clips.
 
@@ -254,6 +244,7 @@ def write_grid_sheet(folder, out, with_alignment=True, clips=None):
     int
         Number of rows written.
     """
+    from lipsync.alignment import grid_transcript
     from lipsync.atomic import write_text
 
     folder = Path(folder).resolve()

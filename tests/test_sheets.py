@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 from lipsync.errors import InputError
+from lipsync.alignment import grid_transcript
 from lipsync.sheets import (
-    grid_transcript,
     read_training_sheet,
     read_utterance_sheet,
     write_grid_sheet,

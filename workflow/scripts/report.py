@@ -1,0 +1,54 @@
+"""Rule report: every result of the run -> one HTML page."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from lipsync.alignment import read_textgrid
+from lipsync.report import Trajectory, build_report
+from lipsync.runlog import logged
+
+TRAJECTORIES_SHOWN = 3
+
+with logged(snakemake.log[0]):
+    inp, par = snakemake.input, snakemake.params
+    characters = par.characters
+    utterances = list(par.utterances)
+    n_utt = len(utterances)
+
+    def per_character(files):
+        return dict(zip(characters, files))
+
+    trajectories = []
+    for character, paths in zip(characters, np.array_split(np.array(inp.trajectories, dtype=object), len(characters))):
+        for utt, path, textgrid in list(zip(utterances, paths, inp.textgrids))[:TRAJECTORIES_SHOWN]:
+            data = np.load(path)
+            trajectories.append(Trajectory(id=f"{character}: {utt}", weights=data["weights"], fps=float(data["fps"]),
+                                           phones=read_textgrid(textgrid).phones))
+    rows = []
+    for i, character in enumerate(characters):
+        for j, utt in enumerate(utterances):
+            row = {"id": utt, "character": character, "text": par.utterances[utt], "usd": inp.usd[i * n_utt + j]}
+            if inp.previews:
+                row["preview"] = inp.previews[i * n_utt + j]
+            rows.append(row)
+    evaluation = []
+    for character, path in per_character(inp.evaluation).items():
+        for method, metrics in json.loads(Path(path).read_text())["methods"].items():
+            evaluation.append({"character": character, "method": method, **metrics})
+    build_report(
+        snakemake.output[0],
+        title="lipsync run",
+        summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": n_utt},
+        contact_sheet=inp.contact_sheet,
+        keyshape_metrics=json.loads(Path(inp.keyshape_metrics).read_text()),
+        sculpt_sheets=per_character(inp.sculpt_sheets),
+        crossmap_metrics={c: json.loads(Path(p).read_text()) for c, p in per_character(inp.crossmap_metrics).items()},
+        phoneme_plot=inp.phoneme_plots[0],
+        trajectories=trajectories,
+        evaluation=pd.DataFrame(evaluation),
+        bench=sorted(str(p) for p in Path(par.bench_dir).glob("*.json")),
+        utterances=rows,
+    )
