@@ -7,6 +7,13 @@ from snakemake.utils import min_version, validate
 
 min_version("9.0")
 
+# Between-workflow cache of the expensive rules (`cache: True`; the profiles pass --cache).
+# A location the user sets wins; otherwise one per user, shared by every clone.
+os.environ.setdefault(
+    "SNAKEMAKE_OUTPUT_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "lipsync", "snakemake-output")
+)
+os.makedirs(os.environ["SNAKEMAKE_OUTPUT_CACHE"], exist_ok=True)
+
 
 configfile: os.path.join(workflow.basedir, "config.yaml")
 
@@ -24,12 +31,13 @@ include: "workflow/rules/crossmap.smk"
 include: "workflow/rules/phoneme_model.smk"
 include: "workflow/rules/utterances.smk"
 include: "workflow/rules/export_usd.smk"
+include: "workflow/rules/report.smk"
 
 
 def final_outputs():
     outputs = [
         rules.keyshapes.output.metrics,
-        *expand(f"{RESULTS}/crossmap/{{character}}/metrics.json", character=CHARACTERS),
+        *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
         *expand(f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}", character=CHARACTERS, utt=UTTERANCES),
     ]
     if config["export"]["weights_csv"]:

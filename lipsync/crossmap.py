@@ -7,10 +7,15 @@ shortfall goes to the neutral sculpt). MeshIK (Sumner et al. 2005) then finds th
 control vertices sit on those targets and that lies in the nonlinear span of the sculpts,
 and its blend weights: the MeshIK weights that the phoneme model learns from.
 
-Cross-mapping table (TSV, one per clip and character): ``frame``, ``time`` (s), ``valid``
-(0/1), ``w_0`` .. ``w_{K-1}`` (MeshIK weights, NaN on invalid frames), ``iterations``
-(Gauss-Newton), ``control_error`` (largest control-vertex distance from its target, mesh
-units), ``nnls_change`` (max |MeshIK w - NNLS w| over the key-shapes).
+Cross-mapping file (NPZ, one per character, all training clips; :func:`save_crossmap`):
+``clips`` (C,) str, ``offsets`` (C + 1,) int (clip c holds rows ``offsets[c]:offsets[c+1]``),
+``time`` (N,) s, ``valid`` (N,) bool, ``weights`` (N, K) MeshIK weights (NaN where invalid),
+``iterations`` (N,) Gauss-Newton iterations, ``control_error`` (N,) largest control-vertex
+distance from its target (mesh units), ``nnls_change`` (N,) max |MeshIK w - NNLS w|.
+
+Cross-mapping table (TSV, one per clip and character, :func:`crossmap_table`): ``frame``,
+``time``, ``valid`` (0/1), ``w_0`` .. ``w_{K-1}``, ``iterations``, ``control_error``,
+``nnls_change``.
 """
 
 import numpy as np
@@ -140,18 +145,46 @@ def mouth_width(sculpts_file):
     return float(xs.max() - xs.min())
 
 
-def read_crossmap(path):
-    """Read a cross-mapping TSV: ``(table, W (T, K), valid (T,) bool)``."""
-    import pandas as pd
+FIELDS = ("weights", "valid", "iterations", "control_error", "nnls_change")
 
+
+def save_crossmap(path, clips, times, results):
+    """Write the cross-mapping NPZ (module docstring) atomically.
+
+    Parameters
+    ----------
+    clips : sequence of str
+    times : sequence of (T_c,) float
+        Frame times of each clip (s).
+    results : sequence of dict
+        :func:`crossmap_weights` of each clip.
+    """
+    from lipsync.atomic import save_npz
+
+    offsets = np.concatenate([[0], np.cumsum([len(t) for t in times])])
+    arrays = {f: np.concatenate([r[f] for r in results]) for f in FIELDS}
+    save_npz(path, clips=np.asarray(list(clips), dtype=str), offsets=offsets,
+             time=np.concatenate([np.asarray(t, dtype=float) for t in times]), **arrays)
+
+
+def load_crossmap(path):
+    """Read a cross-mapping NPZ: dict clip -> dict of ``time`` and :data:`FIELDS` arrays.
+
+    Raises
+    ------
+    InputError
+        Unreadable file or missing fields.
+    """
     try:
-        table = pd.read_csv(path, sep="\t")
-    except (OSError, ValueError) as exc:
-        raise InputError(f"not a readable cross-mapping table: {exc}", path) from exc
-    cols = sorted((c for c in table.columns if c.startswith("w_")), key=lambda c: int(c[2:]))
-    if not cols or "valid" not in table:
-        raise InputError("cross-mapping table lacks valid / w_* columns", path)
-    return table, table[cols].to_numpy(float), table["valid"].to_numpy(bool)
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: npz[k] for k in ("clips", "offsets", "time", *FIELDS)}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"not a readable cross-mapping file: {exc}", path) from exc
+    out = {}
+    for c, clip in enumerate(data["clips"]):
+        rows = slice(data["offsets"][c], data["offsets"][c + 1])
+        out[str(clip)] = {k: data[k][rows] for k in ("time", *FIELDS)}
+    return out
 
 
 def fill_invalid(W, valid):

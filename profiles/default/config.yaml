@@ -1,6 +1,10 @@
-# Local runs: `snakemake --profile profiles/default` (the Makefile's `run` uses it).
+# Local runs; Snakemake picks this profile up by itself in the project folder, so a
+# plain `snakemake` uses it (the Makefile's `run` names it explicitly).
 cores: all
 scheduler: greedy
-keep-going: false
+# Cache the rules marked `cache: True` (location: $SNAKEMAKE_OUTPUT_CACHE, see Snakefile).
+cache: []
+# Compare inputs by content at any size, so `touch` alone reruns nothing.
+max-checksum-file-size: 1000000000
 printshellcmds: true
 show-failed-logs: true

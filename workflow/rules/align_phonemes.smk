@@ -1,7 +1,7 @@
 def _alignment_input(wildcards):
     clip = TRAINING[wildcards.clip]
     inputs = {
-        "wav": f"{RESULTS}/audio/{wildcards.clip}.wav",
+        "wav": f"{RESULTS}/frames/{wildcards.clip}.wav",
         "frames": f"{RESULTS}/frames/{wildcards.clip}.npz",
     }
     if clip.alignment is not None:

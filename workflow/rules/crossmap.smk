@@ -1,12 +1,12 @@
 rule crossmap:
-    """Per character, all training clips in one job (MeshIK is factored once):
-    MeshIK weights of every training frame, and summary metrics."""
+    """Per character, all training clips in one job (MeshIK is factored once): MeshIK
+    weights of every training frame (one NPZ, lipsync.crossmap) and summary metrics."""
     input:
         sculpts=rules.sculpt.output.sculpts,
         weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),
     output:
-        tables=expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
-        metrics=f"{RESULTS}/crossmap/{{character}}/metrics.json",
+        multiext(f"{RESULTS}/crossmap/{{character}}/crossmap", weights=".npz", metrics=".metrics.json"),
+    cache: True
     params:
         code=code_hash("crossmap"),
         clips=CLIPS,
@@ -15,3 +15,17 @@ rule crossmap:
         f"{RESULTS}/logs/crossmap/{{character}}.log",
     script:
         "../scripts/crossmap.py"
+
+
+rule crossmap_table:
+    """Per clip and character: the cross-mapped weights as a TSV, for people and other tools."""
+    input:
+        rules.crossmap.output.weights,
+    output:
+        f"{RESULTS}/crossmap/{{character}}/{{clip}}.tsv",
+    params:
+        code=code_hash("crossmap"),
+    log:
+        f"{RESULTS}/logs/crossmap_table/{{character}}/{{clip}}.log",
+    script:
+        "../scripts/crossmap_table.py"

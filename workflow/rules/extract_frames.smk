@@ -3,8 +3,8 @@ rule extract_frames:
     input:
         video=clip_video,
     output:
-        frames=f"{RESULTS}/frames/{{clip}}.npz",
-        wav=f"{RESULTS}/audio/{{clip}}.wav",
+        multiext(f"{RESULTS}/frames/{{clip}}", frames=".npz", wav=".wav"),
+    cache: True
     params:
         code=code_hash("extract_frames"),
         tracking=config["tracking"],

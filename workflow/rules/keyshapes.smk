@@ -3,9 +3,10 @@ rule keyshapes:
     input:
         frames=expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
     output:
-        keyshapes=f"{RESULTS}/keyshapes/keyshapes.npz",
-        contact_sheet=f"{RESULTS}/keyshapes/contact_sheet.png",
-        metrics=f"{RESULTS}/keyshapes/metrics.json",
+        multiext(
+            f"{RESULTS}/keyshapes/keyshapes", keyshapes=".npz", contact_sheet=".contact_sheet.png", metrics=".metrics.json"
+        ),
+    cache: True
     params:
         code=code_hash("keyshapes"),
         settings=config["keyshapes"],

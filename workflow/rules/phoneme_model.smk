@@ -2,12 +2,13 @@ rule phoneme_model:
     """Per character: Gaussian model (mean, diagonal covariance) of the MeshIK weights per
     phoneme, with viseme fallback; a plot of the means."""
     input:
-        tables=expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
+        crossmap=rules.crossmap.output.weights,
         labels=expand(f"{RESULTS}/alignment/{{clip}}.labels.tsv", clip=CLIPS),
     output:
-        model=f"{RESULTS}/model/{{character}}/phonemes.json",
-        plot=f"{RESULTS}/model/{{character}}/phoneme_means.png",
+        multiext(f"{RESULTS}/model/{{character}}/phonemes", model=".json", plot=".png"),
+    cache: True
     params:
+        clips=CLIPS,
         code=code_hash("phoneme_model"),
         min_frames=config["synthesis"]["min_frames"],
     log:
@@ -19,13 +20,14 @@ rule phoneme_model:
 rule choose_lambda:
     """Per character: the smoothness weight, given or cross-validated over training clips."""
     input:
-        tables=expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
+        crossmap=rules.crossmap.output.weights,
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
     output:
         f"{RESULTS}/model/{{character}}/smoothing.json",
     params:
         code=code_hash("phoneme_model"),
         synthesis=config["synthesis"],
+        clips=CLIPS,
     log:
         f"{RESULTS}/logs/choose_lambda/{{character}}.log",
     script:

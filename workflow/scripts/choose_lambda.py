@@ -6,7 +6,7 @@ import numpy as np
 
 from lipsync.alignment import read_textgrid
 from lipsync.atomic import write_text
-from lipsync.crossmap import clip_fps, fill_invalid, read_crossmap
+from lipsync.crossmap import clip_fps, fill_invalid, load_crossmap
 from lipsync.phonemes import PhonemeModel
 from lipsync.runlog import logged
 from lipsync.synthesis import cross_validate_lambda
@@ -15,13 +15,15 @@ with logged(snakemake.log[0]) as log:
     opts = snakemake.params.synthesis
     result = {"order": opts["order"]}
     if opts["lambda"] == "auto":
+        crossmap = load_crossmap(snakemake.input.crossmap)
         clips = []
-        for table_path, textgrid in zip(snakemake.input.tables, snakemake.input.alignments):
-            table, W, valid = read_crossmap(table_path)
-            if valid.sum() < 2:
+        for clip, textgrid in zip(snakemake.params.clips, snakemake.input.alignments):
+            frames = crossmap[clip]
+            if frames["valid"].sum() < 2:
                 continue
             # invalid frames (tracking gaps) are interpolated so every clip keeps its timing
-            clips.append((read_textgrid(textgrid).phones, fill_invalid(W, valid), clip_fps(table["time"])))
+            weights = fill_invalid(frames["weights"], frames["valid"])
+            clips.append((read_textgrid(textgrid).phones, weights, clip_fps(frames["time"])))
         grid, rmse = cross_validate_lambda(
             clips, lambda: PhonemeModel(min_frames=opts["min_frames"]), order=opts["order"]
         )

@@ -1,0 +1,33 @@
+# SLURM cluster runs: `snakemake --profile profiles/slurm` (needs snakemake-executor-plugin-slurm,
+# installed with the project). Resources per rule; adjust partition/account to your site, e.g.
+#   default-resources: [slurm_partition=short, slurm_account=myproject]
+executor: slurm
+jobs: 100
+latency-wait: 60
+retries: 1
+scheduler: greedy
+cache: []
+max-checksum-file-size: 1000000000
+printshellcmds: true
+show-failed-logs: true
+default-resources:
+  mem_mb: 2000
+  runtime: 30
+  cpus_per_task: 1
+set-resources:
+  extract_frames:
+    mem_mb: 3000
+    runtime: 20
+  keyshapes:
+    mem_mb: 12000
+    runtime: 60
+  crossmap:
+    mem_mb: 8000
+    runtime: 120
+  export_usd:
+    mem_mb: 4000
+  preview:
+    mem_mb: 3000
+set-threads:
+  keyshapes: 4
+  crossmap: 4
