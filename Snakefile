@@ -31,11 +31,13 @@ include: "workflow/rules/crossmap.smk"
 include: "workflow/rules/phoneme_model.smk"
 include: "workflow/rules/utterances.smk"
 include: "workflow/rules/export_usd.smk"
+include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
 
 def final_outputs():
     outputs = [
+        rules.report.output[0],
         rules.keyshapes.output.metrics,
         *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
         *expand(f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}", character=CHARACTERS, utt=UTTERANCES),

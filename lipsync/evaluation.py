@@ -463,3 +463,54 @@ def evaluation_markdown(df, digits=4):
                 cells.append(f"{v:.{digits}g}")
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def character_lip_error(ik, clips, model, lip_ids, *, methods=METHODS, neutral_index=None, lam=None,
+                        mm_per_unit=10.0, **synth_kwargs):
+    """Lip vertex error on the character's mesh, per method (mean over clips).
+
+    Each method's weights and the clip's real (cross-mapped) weights are both turned into
+    meshes by the nonlinear blend (:meth:`lipsync.meshik.MeshIK.blend`), and compared on
+    the character's lip vertices (:func:`lip_vertex_error`).
+
+    Parameters
+    ----------
+    ik : lipsync.meshik.MeshIK
+        The character's sculpts.
+    clips : sequence of EvalClip
+        With ``weights`` (the real weights; frames with NaN are skipped).
+    model : lipsync.phonemes.PhonemeModel
+    lip_ids : array_like of int
+        The character's lip vertices (e.g. iBUG-68 points 48-67).
+    mm_per_unit : float
+        Millimetres per mesh unit (10 for a mesh in cm); the result is in mm².
+
+    Returns
+    -------
+    dict
+        method -> mean lip vertex error in mm².
+    """
+    K = model.means_.shape[1]
+    neutral_w = None
+    if neutral_index is not None:
+        neutral_w = np.zeros(K)
+        neutral_w[int(neutral_index)] = 1.0
+    errors = {m: [] for m in methods}
+    for clip in clips:
+        ok = np.isfinite(clip.weights).all(axis=1)
+        if not ok.any():
+            continue
+        true_points = ik.blend(clip.weights[ok])
+        for method in methods:
+            pred = predict(method, clip, model, neutral_w, lam, **synth_kwargs)[ok]
+            errors[method].append(lip_vertex_error(ik.blend(pred), true_points, lip_ids) * mm_per_unit**2)
+    return {m: float(np.mean(e)) if e else float("nan") for m, e in errors.items()}
+
+
+def held_out(clips, every=10):
+    """The held-out clips: every ``every``-th clip id in sorted order, starting with the first.
+
+    A fixed rule (GRID s1's 200 clips: 20 held out, 180 for training) that does not depend
+    on the order of the sheet.
+    """
+    return [c for i, c in enumerate(sorted(clips)) if i % int(every) == 0]

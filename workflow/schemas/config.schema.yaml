@@ -111,7 +111,10 @@ properties:
         default: 30
         description: output frame rate (frames per second)
       lambda:
-        type: [number, string]
+        oneOf:
+          - type: number
+            minimum: 0
+          - const: auto
         default: auto
         description: smoothness weight, or "auto" (cross-validated over training clips)
       order:
@@ -123,6 +126,16 @@ properties:
         minimum: 1
         default: 10
         description: phonemes with fewer training frames use their viseme class
+  evaluation:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      hold_out_every:
+        type: integer
+        minimum: 2
+        default: 10
+        description: hold out every N-th training clip (sorted by id) for the evaluation
   export:
     type: object
     additionalProperties: false

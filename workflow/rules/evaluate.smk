@@ -1,0 +1,20 @@
+rule evaluate:
+    """Per character: synthesis against held-out training clips (every 10th clip in sorted
+    order), with the closed-mouth, step and linear baselines."""
+    input:
+        crossmap=rules.crossmap.output.weights,
+        sculpts=rules.sculpt.output.sculpts,
+        keyshapes=rules.keyshapes.output.keyshapes,
+        frames=expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
+        alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
+    output:
+        multiext(f"{RESULTS}/evaluation/{{character}}/evaluation", json=".json", markdown=".md"),
+    params:
+        code=code_hash("evaluate"),
+        clips=CLIPS,
+        synthesis=config["synthesis"],
+        every=config["evaluation"]["hold_out_every"],
+    log:
+        f"{RESULTS}/logs/evaluate/{{character}}.log",
+    script:
+        "../scripts/evaluate.py"
