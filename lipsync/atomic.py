@@ -48,12 +48,26 @@ def atomic_path(path, suffix=None):
 
 
 def save_npz(path, **arrays):
-    """Write ``arrays`` to a compressed NPZ at ``path`` atomically."""
+    """Write ``arrays`` to a compressed NPZ at ``path`` atomically and reproducibly.
+
+    ``numpy.savez_compressed`` stamps each zip entry with the current time; here every
+    entry carries the fixed DOS date 1980-01-01, so equal arrays give equal bytes (and
+    dataset builds can be compared by hash). ``numpy.load`` reads the result as usual.
+    """
+    import io
+    import zipfile
+
     import numpy as np
 
     with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, mode="w") as zf:
+            for name, value in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+                zf.writestr(info, buf.getvalue(), compresslevel=6)
 
 
 def write_text(path, text):

@@ -30,7 +30,9 @@ and per row exactly one way to give the speech:
     speech made by espeak-ng, its phone timings and audio kept.
 
 Command line: ``python -m lipsync.sheets grid FOLDER -o SHEET`` writes a training
-sheet for a folder of GRID clips (``video/*.mpg`` and ``align/*.align``).
+sheet for a folder of GRID clips (``video/*.mpg`` and ``align/*.align``);
+``python -m lipsync.sheets grid-utterances FOLDER -o SHEET`` an utterance sheet of every
+10th clip (audio + transcript), the clips the evaluation holds out.
 """
 
 import argparse
@@ -267,6 +269,38 @@ def write_grid_sheet(folder, out, with_alignment=True, clips=None):
     return len(videos)
 
 
+def write_grid_utterances(folder, out, every=10):
+    """Write an utterance sheet of GRID clips (audio from the video + transcript).
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Holds ``video/<id>.mpg`` and ``align/<id>.align``.
+    out : str or os.PathLike
+        The sheet to write (absolute paths).
+    every : int
+        Take every ``every``-th clip in sorted order, starting with the first: with the
+        default, exactly the clips the evaluation holds out of training.
+
+    Returns
+    -------
+    int
+        Number of rows written.
+    """
+    from lipsync.alignment import grid_transcript
+    from lipsync.atomic import write_text
+
+    folder = Path(folder).resolve()
+    videos = sorted((folder / "video").glob("*.mpg"))[:: int(every)]
+    if not videos:
+        raise InputError("no video/*.mpg files", folder)
+    lines = ["id\taudio\ttranscript"]
+    for video in videos:
+        lines.append(f"{video.stem}\t{video}\t{grid_transcript(folder / 'align' / f'{video.stem}.align')}")
+    write_text(out, "\n".join(lines) + "\n")
+    return len(videos)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m lipsync.sheets", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -275,9 +309,17 @@ def main(argv=None):
     grid.add_argument("-o", "--out", required=True)
     grid.add_argument("--clips", type=int, default=None, help="only the first N clips")
     grid.add_argument("--no-alignment", action="store_true", help="transcript only (pocketsphinx aligns)")
+    utt = sub.add_parser("grid-utterances", help="write an utterance sheet of GRID clips (audio + transcript)")
+    utt.add_argument("folder")
+    utt.add_argument("-o", "--out", required=True)
+    utt.add_argument("--every", type=int, default=10, help="every N-th clip (default: the held-out ones)")
     args = parser.parse_args(argv)
-    n = write_grid_sheet(args.folder, args.out, with_alignment=not args.no_alignment, clips=args.clips)
-    print(f"wrote {n} clips to {args.out}")
+    if args.command == "grid":
+        n = write_grid_sheet(args.folder, args.out, with_alignment=not args.no_alignment, clips=args.clips)
+        print(f"wrote {n} clips to {args.out}")
+    else:
+        n = write_grid_utterances(args.folder, args.out, every=args.every)
+        print(f"wrote {n} utterances to {args.out}")
     return 0
 
 

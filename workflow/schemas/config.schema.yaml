@@ -56,32 +56,51 @@ properties:
     type: object
     additionalProperties: false
     default: {}
+    description: key-shape identification (lipsync.keyshapes.KeyShapes; unset keys take its defaults)
     properties:
       features:
         enum: [landmarks, appearance, both]
-        default: landmarks
         description: frame features for Affinity Propagation and the NNLS fit
-      appearance_components:
+      n_components:
         type: integer
         minimum: 1
-        default: 20
         description: PCA components of the mouth crops (appearance features)
+      appearance_weight:
+        type: number
+        exclusiveMinimum: 0
+        description: weight of the appearance block in "both"
+      preference:
+        oneOf:
+          - const: median
+          - type: number
+        description: AP preference, "median" (times preference_factor) or an absolute value
+      preference_factor:
+        type: number
+        exclusiveMinimum: 0
+        description: multiplies the median similarity; larger gives fewer key-shapes
       damping:
         type: number
-        exclusiveMinimum: 0.5
+        minimum: 0.5
         exclusiveMaximum: 1
-        default: 0.9
       max_iter:
         type: integer
         minimum: 10
-        default: 1000
-      preference:
-        type: [number, string, "null"]
-        default: null
-        description: AP preference (null = the library default)
+      convergence_iter:
+        type: integer
+        minimum: 1
+      max_exact:
+        type: integer
+        minimum: 2
+        description: largest number of frames AP runs on at once (memory grows as its square)
+      chunk_size:
+        type: integer
+        minimum: 2
+      dedup_threshold:
+        type: number
+        minimum: 0
+        description: merge consecutive frames closer than this (relative to the feature spread)
       random_state:
         type: integer
-        default: 0
   characters:
     type: array
     minItems: 1

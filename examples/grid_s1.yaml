@@ -1,0 +1,13 @@
+# Worked example: the 200 GRID s1 clips in ../shared/data/grid_s1.
+#   .venv/bin/python -m lipsync.sheets grid ../shared/data/grid_s1 -o grid_train.tsv
+#   .venv/bin/python -m lipsync.sheets grid-utterances ../shared/data/grid_s1 -o grid_utterances.tsv
+#   .venv/bin/snakemake --configfile examples/grid_s1.yaml
+training:
+  sheet: grid_train.tsv          # clip, video, transcript, alignment (.align word times)
+tracking:
+  # four source clips have 10-12 grey or garbled frames at the start (13-16 %); those
+  # frames are left out (invalid), the rest of the clip is used
+  max_invalid_share: 0.2
+characters: [performer, characters/ict_facekit]
+utterances:
+  sheet: grid_utterances.tsv     # the 20 held-out clips' audio and transcripts

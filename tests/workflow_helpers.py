@@ -1,0 +1,48 @@
+"""Run the Snakemake workflow in a temporary folder, as the rule-level tests do."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SNAKEMAKE = Path(sys.executable).with_name("snakemake")
+
+
+def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, timeout=1800):
+    """Run ``snakemake`` on the project's Snakefile with ``workdir`` as working directory.
+
+    Parameters
+    ----------
+    workdir : Path
+        Holds the outputs (``results/``) and Snakemake's metadata.
+    *args : str
+        More command-line arguments (targets, ``-n``, ``--config ...``).
+    config_file : Path, optional
+        Passed as ``--configfile``.
+    check : bool
+        Raise ``AssertionError`` with the output if Snakemake fails.
+    cache_dir : Path, optional
+        ``SNAKEMAKE_OUTPUT_CACHE``; default a ``cache`` folder inside ``workdir`` so tests
+        never share the user's cache.
+
+    Returns
+    -------
+    subprocess.CompletedProcess
+        With ``stdout`` holding stdout and stderr together.
+    """
+    workdir = Path(workdir)
+    env = dict(os.environ)
+    env["SNAKEMAKE_OUTPUT_CACHE"] = str(cache_dir or workdir / "cache")
+    cmd = [
+        str(SNAKEMAKE), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
+        "--profile", str(REPO / "profiles" / "default"), "--cores", "2",
+    ]
+    if config_file is not None:
+        cmd += ["--configfile", str(config_file)]
+    cmd += list(args)
+    proc = subprocess.run(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-6000:]}")
+    return proc
