@@ -12,7 +12,7 @@ from lipsync.evaluation import EvalClip, character_lip_error, evaluate_clips, ev
 from lipsync.keyshapes import load_keyshapes
 from lipsync.phonemes import PhonemeModel
 from lipsync.runlog import logged
-from lipsync.synthesis import cross_validate_lambda
+from lipsync.synthesis import cross_validate_lambda, frame_phones
 
 with logged(snakemake.log[0]) as log:
     opts = snakemake.params.synthesis
@@ -28,12 +28,10 @@ with logged(snakemake.log[0]) as log:
     def new_model():
         return PhonemeModel(min_frames=opts["min_frames"])
 
-    from lipsync.synthesis import frame_phones
-
     model = new_model().fit(
         np.vstack([crossmap[c]["weights"][crossmap[c]["valid"]] for c in train]),
         np.concatenate([
-            frame_phones(phones[c], clip_fps(crossmap[c]["time"]), len(crossmap[c]["time"]))[crossmap[c]["valid"]]
+            np.asarray(frame_phones(phones[c], clip_fps(crossmap[c]["time"]), len(crossmap[c]["time"])))[crossmap[c]["valid"]]
             for c in train
         ]),
     )
