@@ -2,11 +2,22 @@
 # animate the built-in `performer` character, synthesize the demo's novel lines.
 # Every key is checked against workflow/schemas/config.schema.yaml, which also holds
 # the defaults and what each key means. Point `training.sheet` at your own sheet
-# (see README) to train on your own video.
+# (see README) to train on your own video; examples/grid_s1.yaml is a worked example.
 
 training:
   sheet: demo            # "demo" or the path of a training sheet (TSV)
 
-tracking:
-  max_gap: 3             # frames; longer tracking gaps are left invalid
-  max_invalid_share: 0.05
+keyshapes:
+  # The demo corpus is small (2,000 frames) and its articulatory model has 13-16
+  # distinct mouth shapes; a lower preference than the library's default (30, tuned on
+  # the 15,000 GRID frames) lets AP find about that many.
+  preference_factor: 7
+
+characters: [performer]
+
+utterances:
+  sheet: demo            # "demo" (the demo's novel lines, spoken by espeak-ng) or a TSV
+
+synthesis:
+  fps: 30
+  lambda: auto           # cross-validated over the training clips
