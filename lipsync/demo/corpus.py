@@ -274,7 +274,9 @@ def _prepare_target(out_dir):
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError("output path exists and is not a folder", out)
-    if out.is_dir() and any(out.iterdir()) and not (out / _MANIFEST).is_file():
+    # empty sub-folders (a workflow manager creates the output folders first) hold nothing
+    has_files = out.is_dir() and any(p.is_file() or p.is_symlink() for p in out.rglob("*"))
+    if has_files and not (out / _MANIFEST).is_file():
         raise InputError(
             "output folder is not empty and holds no demo corpus (no MANIFEST.sha256); "
             "refusing to overwrite it",
