@@ -1,0 +1,164 @@
+"""Benchmark MeshIK on the ICT-FaceKit head: ``python -m lipsync.bench meshik [options]``.
+
+Rest = generic_neutral_mesh.obj, K = 15 examples (the rest and 14 mouth/jaw shapes), anchors =
+the kit's rigid vertices that no example moves by 1e-3 cm or more
+(face area: all such vertices), ~31 control vertices (iBUG lip and jaw
+landmarks). Seeded convex weight trajectories (smooth, a few shapes active at a time) drive
+(a) the blend-only Poisson solve, (b) full MeshIK on targets taken from that blend (so the
+recovered weights can be compared with the true ones), (c) linear blendshapes; for the full
+head and for the face area (vertices 0..9408). Times are wall-clock medians of whole batches
+divided by the frame count, measured after a warm-up call (numba compilation excluded).
+"""
+
+import argparse
+import cProfile
+import io
+import json
+import pstats
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHAPES = ("jawOpen", "jawForward", "jawLeft", "mouthClose", "mouthFunnel", "mouthPucker",
+          "mouthLeft", "mouthRight", "mouthSmile_L", "mouthSmile_R", "mouthStretch_R",
+          "mouthUpperUp_R", "mouthRollLower", "mouthLowerDown_L")
+FACE_VERTICES = 9409
+GOALS = {"blend_fps": 300.0, "meshik_fps": 50.0}
+
+
+def load_ict(ict_dir):
+    """Rest (n,3), faces (m,3), examples (15,n,3) [rest first], rigid ids, landmark ids."""
+    from lipsync.meshes import read_examples
+
+    d = Path(ict_dir) / "FaceXModel"
+    V, F, X = read_examples(d / "generic_neutral_mesh.obj", [d / f"{s}.obj" for s in SHAPES])
+    ids = json.loads((d / "vertex_indices.json").read_text())
+    X = np.concatenate([V[None], X])
+    return V, F, X, np.array(ids["idx_to_rigid_verts"]), np.array(ids["idx_to_landmark_verts"])
+
+
+def face_area(V, F, X, keep=FACE_VERTICES):
+    """Sub-mesh of vertices 0..keep-1 (the kit's face area): faces inside it only."""
+    F = F[(F < keep).all(axis=1)]
+    return V[:keep], F, X[:, :keep]
+
+
+def weight_trajectories(T, K, seed=0):
+    """Smooth convex weights (T, K): a few shapes at a time, the rest takes what is left."""
+    rng = np.random.default_rng(seed)
+    raw = rng.uniform(-1.0, 1.0, size=(T + 20, K - 1))
+    kernel = np.hanning(9)
+    smooth = np.stack([np.convolve(raw[:, k], kernel / kernel.sum(), mode="same") for k in range(K - 1)], 1)
+    w = np.clip(smooth[10:T + 10] * 3.0 - 0.5, 0, None)
+    w *= 0.9 / np.maximum(1.0, w.sum(axis=1, keepdims=True))
+    return np.concatenate([1 - w.sum(axis=1, keepdims=True), w], axis=1)
+
+
+def _timed(fn, *args, **kw):
+    t, c = time.perf_counter(), time.process_time()
+    out = fn(*args, **kw)
+    _CPU[0] = time.process_time() - c  # CPU seconds of all threads of the last call
+    return out, time.perf_counter() - t
+
+
+_CPU = [0.0]
+
+
+def _profile(fn, top=10):
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    s = io.StringIO()
+    st = pstats.Stats(prof, stream=s)
+    total = st.total_tt
+    rows = []
+    for (file, line, name), (cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:top]:
+        rows.append({"function": f"{Path(file).name}:{name}", "tottime_s": round(tt, 4),
+                     "share": round(tt / total, 3)})
+    return rows
+
+
+def run_case(label, V, F, X, rigid, controls, weights, solve_frames):
+    from lipsync.meshik import MeshIK
+
+    moved = np.abs(X - V).max(axis=(0, 2))
+    # anchors follow the linear blend; take the (nearly) unmoved ones so they do not bias IK
+    still = np.nonzero(moved < 1e-3)[0]
+    anchors = np.intersect1d(rigid, still)
+    if len(anchors) == 0:  # the face area has no unmoved rigid vertex
+        anchors = still
+    mk, t_pre = _timed(MeshIK, V, F, X, anchors=anchors)
+    controls = np.setdiff1d(controls, mk.anchors_)
+    T = len(weights)
+    mk.blend(weights[:2])  # warm-up (numba)
+    pts, t_blend = _timed(mk.blend, weights)
+    c_blend = _CPU[0]
+    _, t_lin = _timed(mk.linear_blend, weights)
+    targets = pts[:solve_frames, controls]
+    _, t_factor = _timed(mk.solve, controls, targets[:1])  # warm-up + control-set factorisation
+    res, t_solve = _timed(mk.solve, controls, targets)
+    c_solve = _CPU[0]
+    n_gn = min(30, solve_frames)
+    res_gn, t_gn = _timed(mk.solve, controls, targets[:n_gn], refresh=1)
+    werr = np.abs(res.weights - weights[:solve_frames]).max(axis=1)
+    perr = np.linalg.norm(res.points - pts[:solve_frames], axis=2).max(axis=1)
+    w_lin = mk.linear_weights(controls, targets)
+    prof_frames = min(16, solve_frames)
+    profile = _profile(lambda: mk.solve(controls, targets[:prof_frames]))
+    profile_blend = _profile(lambda: mk.blend(weights[:64]), top=6)
+    out = {
+        "vertices": len(V), "triangles": len(F), "active_triangles": int(len(mk.active_)),
+        "examples": int(mk.n_examples), "anchors": int(len(mk.anchors_)),
+        "auto_anchors": int(len(mk.auto_anchors_)), "components": int(mk.n_components_),
+        "control_vertices": int(len(controls)), "frames_blend": T, "frames_meshik": solve_frames,
+        "precompute_s": t_pre,
+        "blend_ms_per_frame": 1e3 * t_blend / T, "blend_fps": T / t_blend,
+        "blend_cpu_ms_per_frame": 1e3 * c_blend / T,
+        "linear_blend_ms_per_frame": 1e3 * t_lin / T,
+        "meshik_first_call_s (factorisation + 1 frame)": t_factor,
+        "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
+        "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
+        "meshik_settings": "defaults: tol=1e-4, refresh=5 (Schur complement every 5 iterations and after shortened steps)",
+        "gauss_newton_iterations": {"median": float(np.median(res.iterations)),
+                                    "max": int(res.iterations.max()),
+                                    "converged": int(res.converged.sum())},
+        "plain_gauss_newton_refresh1": {
+            "frames": n_gn, "ms_per_frame": 1e3 * t_gn / n_gn,
+            "iterations_median": float(np.median(res_gn.iterations)),
+            "max_weight_difference_to_default": float(np.abs(res_gn.weights - res.weights[:n_gn]).max())},
+        "control_error_max": float(res.control_error.max()),
+        "weight_error_max": {"median": float(np.median(werr)), "max": float(werr.max())},
+        "linear_lsq_start_weight_error_median": float(np.median(np.abs(w_lin - weights[:solve_frames]).max(1))),
+        "mesh_error_vs_true_blend_max": {"median": float(np.median(perr)), "max": float(perr.max())},
+        "profile_meshik_top": profile,
+        "profile_blend_top": profile_blend,
+    }
+    out["goal_ratio"] = {"blend": out["blend_fps"] / GOALS["blend_fps"],
+                         "meshik": out["meshik_fps"] / GOALS["meshik_fps"]}
+    print(f"[{label}] {json.dumps({k: v for k, v in out.items() if not k.startswith('profile')}, default=float)}",
+          flush=True)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m lipsync.bench meshik", description=__doc__)
+    ap.add_argument("--ict-dir", default=str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "ict_facekit"))
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--meshik-frames", type=int, default=300)
+    ap.add_argument("--part", choices=("full", "face", "both"), default="both")
+    args = ap.parse_args(argv)
+    V, F, X, rigid, landmarks = load_ict(args.ict_dir)
+    controls = np.unique(np.concatenate([landmarks[48:68], landmarks[3:14]]))
+    weights = weight_trajectories(args.frames, len(X))
+    result = {"goals": GOALS, "note": "2-core machine shared with other jobs: numbers measured under load",
+              "shapes": ["neutral", *SHAPES]}
+    n_solve = min(args.meshik_frames, args.frames)
+    if args.part in ("full", "both"):
+        result["full_head"] = run_case("full", V, F, X, rigid, controls, weights, n_solve)
+    if args.part in ("face", "both"):
+        Vf, Ff, Xf = face_area(V, F, X)
+        result["face_area"] = run_case("face", Vf, Ff, Xf, rigid, controls[controls < FACE_VERTICES],
+                                       weights, n_solve)
+    return result

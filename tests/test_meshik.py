@@ -1,0 +1,363 @@
+"""Tests for lipsync.deformation and lipsync.meshik (synthetic meshes and the ICT-FaceKit head)."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from lipsync import deformation as dg
+from lipsync.errors import InputError
+from lipsync.meshik import MeshIK, _jacobian_kernel
+
+
+# -- synthetic meshes ---------------------------------------------------------------------
+def bar(length=10.0, half=0.5, stations=41):
+    """Closed square tube along x, centred at the origin, meshed with triangles."""
+    xs = np.linspace(-length / 2, length / 2, stations)
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    V = np.array([(x, y, z) for x in xs for (y, z) in corners])
+    F = []
+    for i in range(stations - 1):
+        for c in range(4):
+            a, b = 4 * i + c, 4 * i + (c + 1) % 4
+            F += [(a, b, b + 4), (a, b + 4, a + 4)]
+    e = 4 * (stations - 1)
+    F += [(0, 2, 1), (0, 3, 2), (e, e + 1, e + 2), (e, e + 2, e + 3)]
+    return V, np.array(F)
+
+
+def bend(V, theta, length=10.0):
+    """Bend a bar along x into an arc of total angle theta (about z), middle fixed."""
+    rho = length / theta
+    phi = V[:, 0] / rho
+    centre = np.stack([rho * np.sin(phi), rho * (1 - np.cos(phi)), 0 * phi], 1)
+    normal = np.stack([-np.sin(phi), np.cos(phi), 0 * phi], 1)
+    return centre + V[:, 1:2] * normal + V[:, 2:3] * np.array([0.0, 0.0, 1.0])
+
+
+def grid(nx=9, ny=7, seed=0):
+    """Jittered open grid in the xy-plane with a vertex at the origin (one boundary)."""
+    rng = np.random.default_rng(seed)
+    xs, ys = np.linspace(-2, 2, nx), np.linspace(-1.5, 1.5, ny)
+    V = np.array([(x, y, 0.0) for y in ys for x in xs])
+    inner = (np.abs(V[:, 0]) < 1.9) & (np.abs(V[:, 1]) < 1.4) & (np.linalg.norm(V, axis=1) > 0)
+    V[inner, :2] += rng.uniform(-0.08, 0.08, size=(inner.sum(), 2))
+    V[:, 2] = 0.2 * np.sin(V[:, 0]) * np.cos(V[:, 1])
+    F = []
+    for j in range(ny - 1):
+        for i in range(nx - 1):
+            a = j * nx + i
+            F += [(a, a + 1, a + nx + 1), (a, a + nx + 1, a + nx)]
+    return V, np.array(F)
+
+
+def rotation(axis, angle):
+    axis = np.asarray(axis, float)
+    return dg.rotation_exp(axis / np.linalg.norm(axis) * angle)
+
+
+def random_rotations(rng, count, angles):
+    axes = rng.normal(size=(count, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    return axes * np.asarray(angles)[:, None]
+
+
+# -- rotations, polar decomposition ---------------------------------------------------------
+def test_log_exp_round_trip_including_near_half_turn():
+    rng = np.random.default_rng(0)
+    angles = np.concatenate([rng.uniform(0, np.pi, 200), [0.0, 1e-12, 1e-7, 1e-5, 2e-4],
+                             np.pi - rng.uniform(0, 1e-4, 50), [np.pi - 1e-9]])
+    r = random_rotations(rng, len(angles), angles)
+    R = dg.rotation_exp(r)
+    assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    back = dg.rotation_log(R)
+    assert_allclose(dg.rotation_exp(back), R, atol=1e-12)
+    # principal branch: the rotation vector itself comes back (angles < pi)
+    assert_allclose(back, r, atol=1e-7)
+    assert_allclose(np.linalg.norm(back, axis=1), angles, atol=1e-7)
+
+
+def test_log_of_exact_half_turn_and_identity():
+    R = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), rotation([1, 1, 0], np.pi)])
+    back = dg.rotation_log(R)
+    assert_allclose(np.linalg.norm(back, axis=1), [0, np.pi, np.pi], atol=1e-12)
+    assert_allclose(dg.rotation_exp(back), R, atol=1e-12)
+
+
+def test_consistent_logs_across_examples_near_half_turn():
+    axis = np.array([0.0, 0.0, 1.0])
+    # 179 deg and 181 deg about z: principal logs point in opposite directions
+    R = np.stack([rotation(axis, np.radians(179))[None], rotation(axis, np.radians(181))[None]])
+    logs = dg.rotation_log(R)
+    assert logs[0, 0, 2] > 0 > logs[1, 0, 2]
+    fixed = dg.consistent_logs(logs)
+    assert_allclose(dg.rotation_exp(fixed), R, atol=1e-12)
+    half = dg.rotation_exp(0.5 * fixed[0] + 0.5 * fixed[1])
+    assert_allclose(half, rotation(axis, np.pi)[None], atol=1e-12)
+    # small rotations keep the principal branch
+    small = dg.rotation_log(np.stack([rotation(axis, 0.3)[None], rotation(-axis, 3.1)[None]]))
+    assert_allclose(dg.consistent_logs(small)[0], small[0])
+
+
+def test_polar_decomposition_batched_and_degenerate():
+    rng = np.random.default_rng(1)
+    T = rng.normal(size=(100, 3, 3))
+    T[:10, :, 2] = 0.0  # rank 2
+    T[10:15] = np.outer([1.0, 2, 3], [0.5, -1, 2])  # rank 1
+    R, S = dg.polar(T)
+    assert_allclose(R @ S, T, atol=1e-12)
+    assert_allclose(S, S.transpose(0, 2, 1), atol=1e-12)
+    assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    pos = np.linalg.det(T) > 0
+    assert np.all(np.linalg.eigvalsh(S[pos]) > -1e-12)  # proper T: S positive semi-definite
+
+
+def test_gradient_operator_reproduces_affine_maps():
+    V, F = bar(stations=6)
+    B, N, Einv, area = dg.triangle_frames(V, F)
+    G = dg.gradient_operator(F, dg.gradient_coefficients(Einv), len(V))
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(3, 3))
+    x = V @ A.T + rng.normal(size=3)
+    assert_allclose(dg.deformation_gradients(G, x), A @ B, atol=1e-12)
+    assert_allclose(dg.deformation_gradients(G, x, B), A @ B @ B.transpose(0, 2, 1), atol=1e-12)
+    assert_allclose(area.sum(), 4 * 10.0 + 2 * 1.0)
+
+
+def test_blend_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    K, m = 4, 30
+    logs = random_rotations(rng, K * m, rng.uniform(0, 3.0, K * m)).reshape(K, m, 3)
+    A = rng.normal(size=(K, m, 3, 3))
+    S = np.eye(3) + 0.3 * (A + A.transpose(0, 1, 3, 2))
+    w = rng.uniform(0, 0.6, size=(5, K))
+    M, dM = dg.nonlinear_blend(w, logs, S, with_jacobian=True)
+    h = 1e-6
+    for k in range(K):
+        e = np.zeros(K)
+        e[k] = h
+        fd = (dg.nonlinear_blend(w + e, logs, S) - dg.nonlinear_blend(w - e, logs, S)) / (2 * h)
+        assert_allclose(dM[:, :, k], fd, atol=1e-7)
+    # the fused kernel used by MeshIK.solve agrees with the numpy reference
+    B = np.linalg.qr(rng.normal(size=(m, 3, 2)))[0]
+    P = S @ B
+    Y = np.concatenate([np.einsum("tk,kmi->tmi", w, logs),
+                        np.einsum("tk,kmij->tmij", w, P).reshape(5, m, 6)], axis=2)
+    tri = np.arange(3 * m).reshape(m, 3)
+    coef = rng.normal(size=(m, 2, 3))
+    area = rng.uniform(0.5, 2, m)
+    Jw, gtwj, jtwf = _jacobian_kernel(Y, np.ascontiguousarray(logs.transpose(1, 2, 0)),
+                                      np.ascontiguousarray(P.transpose(1, 2, 3, 0)), tri, coef, area, 3 * m)
+    ref = np.einsum("tmkij,mjl->tmilk", dM, B) * np.sqrt(area)[None, :, None, None, None]
+    assert_allclose(Jw, ref.reshape(5, m * 6, K), atol=1e-12)
+    jtwf_ref = np.einsum("tmkil,tmil,m->tk", np.einsum("tmkij,mjl->tmkil", dM, B), M @ B, area)
+    assert_allclose(jtwf, jtwf_ref, atol=1e-10)
+
+
+# -- MeshIK on synthetic meshes ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def bent_bar():
+    V, F = bar()
+    X = np.stack([V, bend(V, np.pi / 2), bend(V, -np.pi / 2)])
+    middle = np.nonzero(np.abs(V[:, 0]) < 1e-9)[0]
+    return V, F, X, MeshIK(V, F, X, anchors=middle)
+
+
+def test_one_hot_weights_reproduce_examples(bent_bar):
+    V, F, X, mk = bent_bar
+    out = mk.blend(np.eye(3))
+    for k in range(3):
+        assert np.abs(out[k] - X[k]).max() / np.abs(X[k]).max() <= 1e-6
+
+
+@pytest.mark.parametrize("area_weighted", [True, False])
+def test_one_hot_reproduces_random_smooth_examples_up_to_translation(area_weighted):
+    V, F = grid()
+    rng = np.random.default_rng(4)
+    X = [V]
+    for _ in range(3):
+        A = np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+        X.append(V @ A.T + 0.3 * np.sin(V[:, [1, 2, 0]] * rng.uniform(1, 2, 3)) + rng.normal(size=3))
+    X = np.stack(X)
+    mk = MeshIK(V, F, X, anchors=[5], area_weighted=area_weighted)
+    out = mk.blend(np.eye(4))
+    for k in range(4):
+        rel = np.abs(out[k] - X[k]).max() / np.abs(X[k] - X[k].mean(0)).max()
+        assert rel <= 1e-6
+
+
+def test_half_blend_of_bends_stays_straight_and_long_while_linear_shortens(bent_bar):
+    V, F, X, mk = bent_bar
+    w = [[0.0, 0.5, 0.5]]
+    ends = lambda P: np.linalg.norm(P[-4:].mean(0) - P[:4].mean(0))  # noqa: E731
+    x = mk.blend(w)[0]
+    assert abs(ends(x) - 10.0) <= 0.01 * 10.0
+    centres = x.reshape(-1, 4, 3).mean(axis=1)
+    axis = (centres[-1] - centres[0]) / np.linalg.norm(centres[-1] - centres[0])
+    off = centres - centres[0] - np.outer((centres - centres[0]) @ axis, axis)
+    assert np.linalg.norm(off, axis=1).max() <= 0.01 * 10.0  # straight
+    lin = mk.linear_blend(w)[0]
+    assert ends(lin) < 0.95 * 10.0  # the linear blend shortens the bar (to ~9.0)
+
+
+def test_rotation_examples_blend_to_intermediate_rotation():
+    V, F = grid()
+    z = np.array([0.0, 0.0, 1.0])
+    X = np.stack([V @ rotation(z, np.radians(a)).T for a in (0, 60, 120)])
+    mk = MeshIK(V, F, X, anchors=[0])
+    x = mk.blend([[0.0, 0.5, 0.5]])[0]
+    expect = V @ rotation(z, np.radians(90)).T
+    # up to the pinned translation
+    assert_allclose(x - x.mean(0), expect - expect.mean(0), atol=1e-8)
+
+
+@pytest.fixture(scope="module")
+def rotated_grid():
+    V, F = grid()
+    origin = int(np.argmin(np.linalg.norm(V, axis=1)))
+    assert np.linalg.norm(V[origin]) == 0
+    X = np.stack([V] + [V @ rotation(a, 0.7).T for a in np.eye(3)])
+    return V, F, X, origin, MeshIK(V, F, X, anchors=[origin])
+
+
+def test_meshik_recovers_weights_of_rigid_blends(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = np.array([[0.3, 0.2, 0.4, 0.1], [0.0, 1.0, 0.0, 0.0], [0.6, -0.2, 0.3, 0.3]])
+    truth = mk.blend(w)
+    controls = np.array([3, 17, 30, 44, 58])
+    res = mk.solve(controls, truth[:, controls], tol=1e-10)
+    assert res.converged.all()
+    assert res.control_error.max() <= 1e-9
+    assert_allclose(res.points[:, controls], truth[:, controls], atol=1e-9)
+    assert_allclose(res.weights, w, atol=1e-6)
+    assert_allclose(res.points, truth, atol=1e-6)
+    assert np.all(res.iterations >= 1)
+
+
+def test_meshik_warm_start_and_no_points(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = np.array([[0.25, 0.25, 0.25, 0.25]])
+    controls = np.array([3, 30, 58])
+    target = mk.blend(w)[:, controls]
+    res = mk.solve(controls, target, w0=w + 0.01, tol=1e-10, return_points=False)
+    assert res.points is None
+    assert_allclose(res.weights, w, atol=1e-6)
+
+
+def test_components_without_anchor_are_auto_anchored_or_rejected():
+    V1, F1 = grid(5, 4)
+    V = np.concatenate([V1, V1 + [10.0, 0, 0]])
+    F = np.concatenate([F1, F1 + len(V1)])
+    X = np.stack([V, V * 1.1])
+    mk = MeshIK(V, F, X, anchors=[0])
+    assert mk.n_components_ == 2
+    assert_allclose(mk.auto_anchors_, [len(V1)])
+    assert_allclose(mk.blend([[0.0, 1.0]])[0], X[1], atol=1e-9)
+    with pytest.raises(InputError, match="no anchor"):
+        MeshIK(V, F, X, anchors=[0], auto_anchor=False)
+    # a control on the second component releases its auto-anchor, and a control may be an anchor
+    controls = [0, 7, len(V1) + 3, len(V1) + 9]
+    res = mk.solve(controls, X[1][controls][None], tol=1e-10)
+    assert_allclose(res.points[0], X[1], atol=1e-8)  # (weights are not unique here)
+
+
+# -- bad input --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small():
+    V, F = grid(5, 4)
+    return V, F, np.stack([V, V * 1.2])
+
+
+def test_error_example_vertex_count_differs(small):
+    V, F, X = small
+    with pytest.raises(InputError, match="examples have 19 vertices, the rest mesh has 20"):
+        MeshIK(V, F, X[:, :-1], anchors=[0])
+
+
+def test_error_degenerate_rest_triangle(small):
+    V, F, X = small
+    V = V.copy()
+    V[1] = 0.5 * (V[0] + V[2])
+    F2 = np.concatenate([F, [[0, 1, 2]]])  # vertices 0, 1, 2 are now collinear
+    with pytest.raises(InputError, match="1 degenerate"):
+        MeshIK(V, F2, np.stack([V, V]), anchors=[0])
+
+
+def test_error_nan_positions(small):
+    V, F, X = small
+    Vn = V.copy()
+    Vn[3, 1] = np.nan
+    with pytest.raises(InputError, match="rest mesh contains NaN"):
+        MeshIK(Vn, F, X, anchors=[0])
+    Xn = X.copy()
+    Xn[1, 4, 0] = np.nan
+    with pytest.raises(InputError, match="example 1 contains NaN"):
+        MeshIK(V, F, Xn, anchors=[0])
+    mk = MeshIK(V, F, X, anchors=[0])
+    with pytest.raises(InputError, match="targets contains NaN"):
+        mk.solve([5], np.full((1, 1, 3), np.nan))
+    with pytest.raises(InputError, match="weights contains NaN"):
+        mk.blend([[np.nan, 1.0]])
+
+
+def test_error_control_ids_out_of_range(small):
+    V, F, X = small
+    mk = MeshIK(V, F, X, anchors=[0])
+    with pytest.raises(InputError, match="control vertex ids must be in 0..19"):
+        mk.solve([5, 20], np.zeros((1, 2, 3)))
+    with pytest.raises(InputError, match="duplicates"):
+        mk.solve([5, 5], np.zeros((1, 2, 3)))
+
+
+def test_error_no_anchor(small):
+    V, F, X = small
+    with pytest.raises(InputError, match="no anchor vertex"):
+        MeshIK(V, F, X, anchors=[])
+
+
+def test_error_weights_shape(small):
+    V, F, X = small
+    mk = MeshIK(V, F, X, anchors=[0], name="char.obj")
+    with pytest.raises(InputError, match=r"char.obj: weights must have shape \(T, 2\)"):
+        mk.blend(np.ones((3, 5)))
+
+
+# -- real data: the ICT-FaceKit face area -------------------------------------------------------
+@pytest.fixture(scope="module")
+def ict_face(ict_dir):
+    from lipsync.bench.meshik import face_area, load_ict
+
+    V, F, X, rigid, landmarks = load_ict(ict_dir)
+    V, F, X = face_area(V, F, X)
+    moved = np.abs(X - V).max(axis=(0, 2))
+    mk = MeshIK(V, F, X, anchors=np.nonzero(moved < 1e-3)[0])
+    controls = np.setdiff1d(np.unique(np.concatenate([landmarks[48:68], landmarks[3:14]])), mk.anchors_)
+    return mk, controls
+
+
+def test_ict_one_hot_and_zero_area_example_triangles(ict_face):
+    mk, controls = ict_face
+    pick = [1, 11, 12]  # jawOpen, mouthStretch_R, mouthUpperUp_R (the last two hold zero-area triangles)
+    out = mk.blend(np.eye(mk.n_examples)[pick])
+    for i, k in enumerate(pick):
+        ref = mk.examples[k]
+        assert np.abs(out[i] - ref).max() / np.abs(ref).max() <= 1e-6
+
+
+def test_ict_meshik_recovers_examples_and_is_optimal_on_blends(ict_face):
+    mk, controls = ict_face
+    K = mk.n_examples
+    w = np.zeros((3, K))
+    w[0, 1] = 1.0  # jawOpen alone: zero residual at the truth, so MeshIK must find it
+    w[1, 9] = 1.0  # mouthSmile_L
+    w[2, [0, 1, 9]] = [0.4, 0.3, 0.3]  # a mixed frame
+    truth = mk.blend(w)
+    res = mk.solve(controls, truth[:, controls], tol=1e-7, max_iter=40)
+    assert res.converged.all()
+    assert res.control_error.max() <= 1e-8
+    assert_allclose(res.weights[:2], w[:2], atol=2e-3)
+    assert np.abs(res.points[:2] - truth[:2]).max() <= 1e-3  # cm
+    # mixed frame: the blend is not integrable, so MeshIK's minimum lies near (not at) the truth
+    assert np.abs(res.weights[2] - w[2]).max() <= 0.3
+    assert np.linalg.norm(res.points[2] - truth[2], axis=1).max() <= 0.1  # 1 mm
