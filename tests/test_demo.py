@@ -222,8 +222,16 @@ def test_corpus_layout_and_formats(small_corpus):
     out, result = small_corpus
     assert result["clips"] == ["demo_01", "demo_02"]
     sheet = (out / "train.tsv").read_text().splitlines()
-    assert sheet[0] == "clip\tvideo\ttranscript"
-    assert sheet[1] == "demo_01\tvideo/demo_01.mp4\ttranscripts/demo_01.txt"
+    assert sheet[0] == "clip\tvideo\ttranscript\talignment"
+    assert sheet[1] == "demo_01\tvideo/demo_01.mp4\tplease pass the map to the happy baby\talignments/demo_01.TextGrid"
+    from lipsync.alignment import read_textgrid
+    from lipsync.sheets import read_training_sheet
+
+    (clip, _) = read_training_sheet(out / "train.tsv")
+    alignment = read_textgrid(clip.alignment)
+    assert [w for _, _, w in alignment.words] == "please pass the map to the happy baby".split()
+    truth_phones = np.load(out / "truth" / "demo_01.npz")["phone"]
+    assert [p for _, _, p in alignment.phones] == list(truth_phones)
     assert (out / "transcripts" / "demo_01.txt").read_text() == "please pass the map to the happy baby\n"
     utter = (out / "utterances.tsv").read_text().splitlines()
     assert utter[0] == "id\ttext" and len(utter) == 1 + len(sentences.NOVEL)

@@ -5,8 +5,9 @@ Layout of ``OUT_DIR`` (all paths in the sheets are relative to ``OUT_DIR``)::
     video/demo_XX.mp4        H.264 (yuv420p, CRF 18, x264 veryfast), 25 fps, size x size (360),
                              + AAC mono at espeak-ng's 22,050 Hz; audio and video equally long
     transcripts/demo_XX.txt  the sentence, lower case, words only, one line
+    alignments/demo_XX.TextGrid  words and phones as espeak-ng spoke them (exact timings)
     truth/demo_XX.npz        the true articulation of every frame (below)
-    train.tsv                columns clip, video, transcript (the training sheet)
+    train.tsv                columns clip, video, transcript, alignment (the training sheet)
     utterances.tsv           columns id, text (novel sentences, text only)
     MANIFEST.sha256          "sha256  relative/path" for every other file, sorted
 
@@ -45,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lipsync.alignment import Alignment, write_textgrid
 from lipsync.atomic import save_npz
 from lipsync.demo import articulation, sentences
 from lipsync.errors import InputError
@@ -156,6 +158,7 @@ def synthesize_clip(rig, text, index=0, *, fps=25, head_motion=1.0, seed=0, voic
     for k in range(n_frames):
         frames[k], lms[k] = rig.render(posed[k], params[k], head[k])
 
+    words = [(start + offset, end + offset, word.lower()) for start, end, word in speech.words]
     truth = {
         "time": times,
         "fps": np.float64(fps),
@@ -168,7 +171,7 @@ def synthesize_clip(rig, text, index=0, *, fps=25, head_motion=1.0, seed=0, voic
         "phone_end": np.array([e for _, _, e in merged]),
         "text": np.array(text),
     }
-    return {"frames": frames, "audio": audio, "sample_rate": sr, **truth}
+    return {"frames": frames, "audio": audio, "sample_rate": sr, "words": words, **truth}
 
 
 def _x264_options():
@@ -309,8 +312,12 @@ def _write_clip(task):
     )
     encode_mp4(root / "video" / f"{cid}.mp4", clip["frames"], clip["audio"], clip["sample_rate"], settings["fps"])
     (root / "transcripts" / f"{cid}.txt").write_text(transcript_text(text) + "\n", encoding="utf-8")
-    truth = {k: clip[k] for k in clip if k not in ("frames", "audio", "sample_rate")}
+    truth = {k: clip[k] for k in clip if k not in ("frames", "audio", "sample_rate", "words")}
     save_npz(root / "truth" / f"{cid}.npz", **truth)
+    # espeak-ng's own phone timings: the demo's exact alignment (no forced aligner needed)
+    phones = [(float(s), float(e), str(p)) for p, s, e in zip(clip["phone"], clip["phone_start"], clip["phone_end"])]
+    write_textgrid(Alignment(clip["words"], phones, len(clip["audio"]) / clip["sample_rate"], source=cid),
+                   root / "alignments" / f"{cid}.TextGrid")
     return cid, len(clip["frames"])
 
 
@@ -382,7 +389,7 @@ def generate_corpus(
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        for sub in ("video", "transcripts", "truth"):
+        for sub in ("video", "transcripts", "alignments", "truth"):
             (tmp / sub).mkdir()
         tasks = [(str(tmp), index, text, settings) for index, text in enumerate(train)]
         if jobs <= 1 or len(tasks) == 1:
@@ -399,7 +406,8 @@ def generate_corpus(
         rows, ids, n_total = [], [], 0
         try:
             for cid, n_frames in done:
-                rows.append(f"{cid}\tvideo/{cid}.mp4\ttranscripts/{cid}.txt\n")
+                text = (tmp / "transcripts" / f"{cid}.txt").read_text(encoding="utf-8").strip()
+                rows.append(f"{cid}\tvideo/{cid}.mp4\t{text}\talignments/{cid}.TextGrid\n")
                 ids.append(cid)
                 n_total += n_frames
                 if progress is not None:
@@ -407,7 +415,7 @@ def generate_corpus(
         finally:
             if jobs > 1 and len(tasks) > 1:
                 pool.shutdown(cancel_futures=True)
-        (tmp / "train.tsv").write_text("clip\tvideo\ttranscript\n" + "".join(rows), encoding="utf-8")
+        (tmp / "train.tsv").write_text("clip\tvideo\ttranscript\talignment\n" + "".join(rows), encoding="utf-8")
         utter = "".join(f"novel_{k + 1:02d}\t{text}\n" for k, text in enumerate(novel))
         (tmp / "utterances.tsv").write_text("id\ttext\n" + utter, encoding="utf-8")
         manifest = write_manifest(tmp)

@@ -43,8 +43,12 @@ def _demo_clips():
 def _training_clips():
     sheet = config["training"]["sheet"]
     if sheet == "demo":
+        # the demo's alignments are espeak-ng's own phone timings, exact by construction
         return {
-            clip: TrainingClip(clip=clip, video=f"{RESULTS}/demo/video/{clip}.mp4", transcript=text)
+            clip: TrainingClip(
+                clip=clip, video=f"{RESULTS}/demo/video/{clip}.mp4", transcript=text,
+                alignment=f"{RESULTS}/demo/alignments/{clip}.TextGrid",
+            )
             for clip, text in DEMO_TRANSCRIPTS.items()
         }
     frame = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)

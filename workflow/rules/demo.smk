@@ -8,6 +8,7 @@ rule demo_corpus:
     """The demo training videos, transcripts, true articulation and novel lines."""
     output:
         videos=expand(f"{DEMO_DIR}/video/{{clip}}.mp4", clip=DEMO_CLIPS),
+        alignments=expand(f"{DEMO_DIR}/alignments/{{clip}}.TextGrid", clip=DEMO_CLIPS),
         train=f"{DEMO_DIR}/train.tsv",
         utterances=f"{DEMO_DIR}/utterances.tsv",
         manifest=f"{DEMO_DIR}/MANIFEST.sha256",
