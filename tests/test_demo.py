@@ -256,7 +256,7 @@ def test_corpus_layout_and_formats(small_corpus):
     assert n_frames == T
 
     manifest = (out / "MANIFEST.sha256").read_text().splitlines()
-    assert len(manifest) == 2 * 3 + 2
+    assert len(manifest) == 2 * 4 + 2  # 4 files a clip (video, transcript, alignment, truth) + 2 sheets
     for line in manifest:
         digest, rel = line.split("  ")
         assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == digest
