@@ -8,6 +8,9 @@ rule crossmap:
         multiext(f"{RESULTS}/crossmap/{{character}}/crossmap", weights=".npz", metrics=".metrics.json"),
     cache: True
     params:
+        # Snakemake's cache hash leaves wildcards out: without this, every character whose inputs
+        # come from one upstream job (e.g. the demo corpus) would share one cache entry
+        character="{character}",
         code=code_hash("crossmap"),
         clips=CLIPS,
     threads: workflow.cores

@@ -6,6 +6,9 @@ rule extract_frames:
         multiext(f"{RESULTS}/frames/{{clip}}", frames=".npz", wav=".wav"),
     cache: True
     params:
+        # Snakemake's cache hash leaves wildcards out: without this, every clip whose inputs
+        # come from one upstream job (e.g. the demo corpus) would share one cache entry
+        clip="{clip}",
         code=code_hash("extract_frames"),
         tracking=config["tracking"],
     log:

@@ -8,6 +8,9 @@ rule phoneme_model:
         multiext(f"{RESULTS}/model/{{character}}/phonemes", model=".json", plot=".png"),
     cache: True
     params:
+        # Snakemake's cache hash leaves wildcards out: without this, every character whose inputs
+        # come from one upstream job (e.g. the demo corpus) would share one cache entry
+        character="{character}",
         clips=CLIPS,
         code=code_hash("phoneme_model"),
         min_frames=config["synthesis"]["min_frames"],
