@@ -29,12 +29,13 @@ Methods (:data:`METHODS`):
 
 ``synthesis``
     :func:`lipsync.synthesis.synthesize_trajectory` (Eq. 2) at the clip's own frame rate.
-``synthesis_sum1``
-    A diagnostic: the synthesis with each frame's weights divided by their sum. With
+``synthesis_raw``
+    A diagnostic: the synthesis without dividing each frame by its sum
+    (:func:`lipsync.synthesis.synthesize_trajectory` with ``sum_to_one=False``). With
     sparse non-negative key-shape weights the per-dimension precisions of Eq. 2 pull every
     dimension towards its lowest-variance (often zero-weight) phone near phone boundaries,
-    so synthesized weights sum to less than one there and the shortfall goes to the
-    (closed) neutral face; this row shows what that costs.
+    so the raw weights sum to less than one there and the shortfall goes to the (closed)
+    neutral face; this row shows what the normalisation buys.
 ``step``
     The phone's mean held over each phone (:func:`baseline_step`).
 ``linear``
@@ -58,7 +59,7 @@ import numpy as np
 
 from lipsync.errors import InputError
 
-METHODS = ("synthesis", "synthesis_sum1", "linear", "step", "closed", "measured")
+METHODS = ("synthesis", "synthesis_raw", "linear", "step", "closed", "measured")
 METRICS = ("weight_rmse", "lve_mm2", "landmark_error", "opening_corr")
 _CM2_TO_MM2 = 100.0
 
@@ -346,13 +347,10 @@ def predict(method, clip, model, neutral_w=None, lam=None, **synth_kwargs):
             raise InputError("method 'measured' needs the clip's real weights", clip.clip)
         return np.asarray(clip.weights, dtype=float)
     n = max(1, int(np.ceil(times.max() * clip.fps + 1e-6)) + 1)
-    if method in ("synthesis", "synthesis_sum1"):
+    if method in ("synthesis", "synthesis_raw"):
         lam = DEFAULT_LAMBDA if lam is None else lam
         traj = synthesize_trajectory(clip.phones, model, fps=clip.fps, lam=lam, n_frames=n,
-                                     source=clip.clip, **synth_kwargs)
-        if method == "synthesis_sum1":
-            total = traj.sum(axis=1, keepdims=True)
-            traj = np.divide(traj, total, out=traj.copy(), where=np.abs(total) > 1e-12)
+                                     source=clip.clip, sum_to_one=method == "synthesis", **synth_kwargs)
     elif method == "step":
         traj = baseline_step(clip.phones, model, clip.fps, n, clip.clip)
     elif method == "linear":

@@ -162,7 +162,7 @@ def test_evaluate_clips_table(model):
     clip_a, L = _clip(model, "a")
     clip_b, _ = _clip(model, "b")
     table = evaluate_clips([clip_a, clip_b], model, keyshape_canonical=L, neutral_index=0, lam=0.01)
-    assert list(table.index) == ["synthesis", "synthesis_sum1", "linear", "step", "closed", "measured"]
+    assert list(table.index) == ["synthesis", "synthesis_raw", "linear", "step", "closed", "measured"]
     assert list(table.columns) == [*METRICS, "clips"]
     assert (table["clips"] == 2).all()
     # the real weights are this synthesis: zero error, perfect correlation
@@ -189,12 +189,12 @@ def test_evaluate_clips_compares_at_frame_times(model):
     assert weight_rmse(at30, clip.weights) > 0.01
 
 
-def test_synthesis_sum1_rescales_frames(model):
+def test_synthesis_is_the_raw_solution_rescaled_to_sum_one(model):
     from lipsync.evaluation import predict
 
     clip, _ = _clip(model, "a")
-    raw = predict("synthesis", clip, model, lam=0.3)
-    rescaled = predict("synthesis_sum1", clip, model, lam=0.3)
+    raw = predict("synthesis_raw", clip, model, lam=0.3)
+    rescaled = predict("synthesis", clip, model, lam=0.3)
     assert_allclose(rescaled.sum(axis=1), 1.0)
     assert_allclose(rescaled * raw.sum(axis=1, keepdims=True), raw)
 

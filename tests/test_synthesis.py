@@ -19,6 +19,11 @@ from lipsync.synthesis import (
 )
 
 
+def raw_trajectory(*args, **kwargs):
+    """The exact minimiser of E, without the sum-to-one rescaling (what most tests check)."""
+    return synthesize_trajectory(*args, sum_to_one=False, **kwargs)
+
+
 def _model(seed=0, k=3):
     rng = np.random.default_rng(seed)
     labels = np.repeat(np.array(PHONES), 20)
@@ -75,7 +80,7 @@ def test_matches_dense_reference(order, alpha):
     model = _model()
     phones = _random_phones(rng, 2.0, gaps=True)
     fps, lam = 30.0, 0.02 if order == 1 else 1e-4
-    x = synthesize_trajectory(phones, model, fps=fps, lam=lam, order=order, duration_weight=alpha)
+    x = raw_trajectory(phones, model, fps=fps, lam=lam, order=order, duration_weight=alpha)
     n_frames = int(np.ceil(phones[-1][1] * fps - 1e-9))
     assert x.shape == (n_frames, 3)
     ref = _dense_reference(phones, model, fps, lam, order, alpha, 0.1, n_frames)
@@ -85,7 +90,7 @@ def test_matches_dense_reference(order, alpha):
 def test_n_frames_longer_than_phones_is_silence():
     model = _model()
     phones = [(0.0, 0.5, "aa")]
-    x = synthesize_trajectory(phones, model, fps=25, lam=1e-9, n_frames=40)
+    x = raw_trajectory(phones, model, fps=25, lam=1e-9, n_frames=40)
     assert x.shape == (40, 3)
     assert_allclose(x[-5:], np.tile(model.mean_var(["sil"])[0], (5, 1)), atol=1e-6)
 
@@ -100,10 +105,10 @@ def test_lambda_zero_gives_frame_means():
     edges[0] = 0.0
     labels = rng.choice(PHONES, size=frames.size)
     phones = list(zip(edges[:-1], edges[1:], labels))
-    x = synthesize_trajectory(phones, model, fps=fps, lam=0.0)
+    x = raw_trajectory(phones, model, fps=fps, lam=0.0)
     expected, _ = model.mean_var(frame_phones(phones, fps, x.shape[0]))
     assert_allclose(x, expected, rtol=1e-12, atol=1e-12)
-    assert_allclose(synthesize_trajectory(phones, model, fps=fps, lam=1e-12), expected, atol=1e-6)
+    assert_allclose(raw_trajectory(phones, model, fps=fps, lam=1e-12), expected, atol=1e-6)
 
 
 def test_lambda_infinite_gives_weighted_mean():
@@ -111,7 +116,7 @@ def test_lambda_infinite_gives_weighted_mean():
     model = _model()
     phones = _random_phones(rng, 3.0)
     precision, rhs = data_term(phones, model, fps=30.0)
-    x = synthesize_trajectory(phones, model, fps=30.0, lam=1e9)
+    x = raw_trajectory(phones, model, fps=30.0, lam=1e9)
     weighted_mean = rhs.sum(axis=0) / precision.sum(axis=0)
     assert_allclose(x, np.tile(weighted_mean, (x.shape[0], 1)), rtol=1e-5)
 
@@ -120,7 +125,7 @@ def test_lambda_infinite_second_order_is_a_line():
     rng = np.random.default_rng(13)
     model = _model()
     phones = _random_phones(rng, 3.0)
-    x = synthesize_trajectory(phones, model, fps=30.0, lam=1e9, order=2)
+    x = raw_trajectory(phones, model, fps=30.0, lam=1e9, order=2)
     assert_allclose(np.diff(x, n=2, axis=0), 0.0, atol=1e-6)
     assert np.ptp(np.diff(x, axis=0), axis=0).max() < 1e-6 and np.abs(x[-1] - x[0]).max() > 1e-4
 
@@ -153,7 +158,7 @@ def test_short_phone_is_reached_closer_with_duration_weight():
     away = model.mean_var(["aa"])[0][0]
     gap = {}
     for alpha in (0.0, 0.5):
-        x = synthesize_trajectory(phones, model, fps=fps, lam=lam, duration_weight=alpha)
+        x = raw_trajectory(phones, model, fps=fps, lam=lam, duration_weight=alpha)
         gap[alpha] = np.abs(x[mid] - target) / np.abs(away - target)
     assert np.all(gap[0.5] < gap[0.0])
     # a long phone is followed more loosely per frame: lower per-frame weight than a short one
@@ -167,14 +172,14 @@ def test_lambda_is_frame_rate_independent():
     model = _model()
     phones = _random_phones(rng, 2.0, lo=0.08, hi=0.2)
     lam = 0.01
-    x50 = synthesize_trajectory(phones, model, fps=50, lam=lam)
-    x200 = synthesize_trajectory(phones, model, fps=200, lam=lam)
+    x50 = raw_trajectory(phones, model, fps=50, lam=lam)
+    x200 = raw_trajectory(phones, model, fps=200, lam=lam)
     common = np.arange(x50.shape[0])
     # the same continuous trajectory: frame t at 50 fps is frame 4t at 200 fps
     err = np.abs(x50[common] - x200[4 * common]).max(axis=0)
     assert np.all(err < 0.15 * np.ptp(x200, axis=0))
     # without the fps scaling of lambda the trajectories would differ far more
-    x50_unscaled = synthesize_trajectory(phones, model, fps=50, lam=lam * 4)
+    x50_unscaled = raw_trajectory(phones, model, fps=50, lam=lam * 4)
     assert np.all(err < 0.5 * np.abs(x50_unscaled - x50).max(axis=0))
 
 
@@ -184,12 +189,12 @@ def test_size_linear_in_length():
     for order in (1, 2):
         assert smoothness_bands(1800, order).shape == (order + 1, 1800)
     phones = _random_phones(rng, 60.0)
-    x = synthesize_trajectory(phones, model, fps=30.0, lam=0.05)
+    x = raw_trajectory(phones, model, fps=30.0, lam=0.05)
     assert x.shape == (int(np.ceil(phones[-1][1] * 30 - 1e-9)), 3)
     assert np.all(np.isfinite(x))
     # a long utterance is the concatenation of its parts away from the seam
     half = [p for p in phones if p[1] <= 30.0]
-    xh = synthesize_trajectory(half, model, fps=30.0, lam=0.05)
+    xh = raw_trajectory(half, model, fps=30.0, lam=0.05)
     n = xh.shape[0] - 60
     assert_allclose(x[:n], xh[:n], atol=1e-8)
 
@@ -205,7 +210,7 @@ def _synthetic_clips(lam_true, n_clips=12, seed=16):
     clips = []
     for _ in range(n_clips):
         phones = _random_phones(rng, 3.0, lo=0.05, hi=0.2)
-        x = synthesize_trajectory(phones, truth, fps=25, lam=lam_true)
+        x = raw_trajectory(phones, truth, fps=25, lam=lam_true)
         clips.append((phones, x + 0.01 * rng.normal(size=x.shape), 25.0))
     return clips
 
@@ -250,17 +255,17 @@ def test_choose_lambda_bad_clip():
 )
 def test_bad_phones(phones, message):
     with pytest.raises(InputError, match=message):
-        synthesize_trajectory(phones, _model(), source="utt1")
+        raw_trajectory(phones, _model(), source="utt1")
 
 
 def test_bad_settings():
     model, phones = _model(), [(0.0, 0.5, "aa")]
     with pytest.raises(InputError, match="fps"):
-        synthesize_trajectory(phones, model, fps=0)
+        raw_trajectory(phones, model, fps=0)
     with pytest.raises(InputError, match="lambda"):
-        synthesize_trajectory(phones, model, lam=-1)
+        raw_trajectory(phones, model, lam=-1)
     with pytest.raises(InputError, match="order"):
-        synthesize_trajectory(phones, model, order=3)
+        raw_trajectory(phones, model, order=3)
 
 
 def test_accepts_alignment():
@@ -268,12 +273,21 @@ def test_accepts_alignment():
 
     model = _model()
     alignment = Alignment(words=[(0.1, 0.5, "hi")], phones=[(0.1, 0.3, "hh"), (0.3, 0.5, "ay")], duration=0.6)
-    x = synthesize_trajectory(alignment, model, fps=30)
-    assert_allclose(x, synthesize_trajectory(alignment.phones, model, fps=30))
+    x = raw_trajectory(alignment, model, fps=30)
+    assert_allclose(x, raw_trajectory(alignment.phones, model, fps=30))
     assert x.shape == (18, 3)
 
 
 def test_no_warnings_for_complete_model():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        synthesize_trajectory([(0.0, 0.4, "aa")], _model())
+        raw_trajectory([(0.0, 0.4, "aa")], _model())
+
+
+def test_default_trajectory_is_the_minimiser_rescaled_to_sum_one():
+    model = _model()
+    phones = [(0.0, 0.2, "sil"), (0.2, 0.5, "aa"), (0.5, 0.7, "m"), (0.7, 1.0, "sil")]
+    raw = raw_trajectory(phones, model, fps=30, lam=0.05)
+    X = synthesize_trajectory(phones, model, fps=30, lam=0.05)
+    assert_allclose(X.sum(axis=1), 1.0)
+    assert_allclose(X * raw.sum(axis=1, keepdims=True), raw)
