@@ -38,9 +38,10 @@ def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, 
         str(SNAKEMAKE), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
         "--profile", str(REPO / "profiles" / "default"), "--cores", "2",
     ]
+    # targets before --configfile: Snakemake would read them as more config files
+    cmd += list(args)
     if config_file is not None:
         cmd += ["--configfile", str(config_file)]
-    cmd += list(args)
     proc = subprocess.run(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           text=True, timeout=timeout)
     if check and proc.returncode != 0:

@@ -10,25 +10,33 @@ RESULTS = config["results"]
 # The lipsync modules each rule runs; their source hash is a parameter of the rule,
 # so that a library change reruns exactly the rules that use it.
 RULE_MODULES = {
-    "demo": ("demo", "tts", "arpabet", "audio", "atomic"),
+    "demo": ("demo", "tts", "arpabet", "audio", "alignment", "atomic"),
     "extract_frames": ("video", "tracking", "landmarks", "audio", "atomic"),
     "align_phonemes": ("alignment", "arpabet", "audio", "atomic"),
     "keyshapes": ("keyshapes", "features", "blendfit", "contact_sheet", "landmarks", "atomic"),
     "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "atomic"),
     "sculpt": ("characters", "meshes", "render", "landmarks", "keyshapes", "features", "data", "atomic"),
     "crossmap": ("crossmap", "characters", "meshik", "deformation", "meshes", "blendfit", "atomic"),
-    "phoneme_model": ("phonemes", "synthesis", "alignment", "arpabet", "data", "atomic"),
+    "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
     "align_utterance": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
     "synthesize": ("synthesis", "phonemes", "alignment", "arpabet", "atomic"),
-    "export_usd": ("usd_export", "meshik", "deformation", "weights_export", "crossmap", "atomic"),
-    "preview": ("render", "preview", "usd_export", "atomic"),
-    "evaluate": ("evaluation", "phonemes", "synthesis", "alignment", "landmarks", "atomic"),
-    "report": ("report", "atomic"),
+    "export_usd": ("usd_export", "meshik", "deformation", "weights_export", "crossmap", "characters", "atomic"),
+    "preview": ("render", "preview", "usd_export", "characters", "atomic"),
+    "evaluate": (
+        "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "characters",
+        "keyshapes", "features", "meshik", "deformation", "atomic",
+    ),
+    "report": ("report", "alignment", "arpabet", "atomic"),
 }
 
 
 def code_hash(rule_name):
     return source_hash(*RULE_MODULES[rule_name])
+
+
+def settings(section):
+    """A config section as a parameter, keys sorted: reordering keys in a YAML reruns nothing."""
+    return dict(sorted(config[section].items()))
 
 
 def _demo_clips():
@@ -51,9 +59,10 @@ def _training_clips():
             )
             for clip, text in DEMO_TRANSCRIPTS.items()
         }
-    frame = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
-    validate(frame, "../schemas/train_sheet.schema.yaml")
-    return {c.clip: c for c in read_training_sheet(sheet)}
+    # lipsync's checks first: their messages name the sheet, the line and the file
+    clips = {c.clip: c for c in read_training_sheet(sheet)}
+    validate(pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False), "../schemas/train_sheet.schema.yaml")
+    return clips
 
 
 DEMO_TRANSCRIPTS = _demo_clips()

@@ -12,7 +12,7 @@ rule evaluate:
     params:
         code=code_hash("evaluate"),
         clips=CLIPS,
-        synthesis=config["synthesis"],
+        synthesis=settings("synthesis"),
         every=config["evaluation"]["hold_out_every"],
     log:
         f"{RESULTS}/logs/evaluate/{{character}}.log",

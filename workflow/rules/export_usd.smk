@@ -13,7 +13,7 @@ rule export_usd:
         f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}",
     params:
         code=code_hash("export_usd"),
-        export=config["export"],
+        export=settings("export"),
         text=lambda wc: UTTERANCES[wc.utt].text or UTTERANCES[wc.utt].transcript or "",
     log:
         f"{RESULTS}/logs/export_usd/{{character}}/{{utt}}.log",
@@ -61,7 +61,7 @@ rule preview:
         f"{RESULTS}/preview/{{character}}/{{utt}}.mp4",
     params:
         code=code_hash("preview"),
-        preview=config["preview"],
+        preview=settings("preview"),
     log:
         f"{RESULTS}/logs/preview/{{character}}/{{utt}}.log",
     script:

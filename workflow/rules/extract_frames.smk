@@ -10,7 +10,7 @@ rule extract_frames:
         # come from one upstream job (e.g. the demo corpus) would share one cache entry
         clip="{clip}",
         code=code_hash("extract_frames"),
-        tracking=config["tracking"],
+        tracking=settings("tracking"),
     log:
         f"{RESULTS}/logs/extract_frames/{{clip}}.log",
     script:

@@ -9,7 +9,7 @@ rule keyshapes:
     cache: True
     params:
         code=code_hash("keyshapes"),
-        settings=config["keyshapes"],
+        settings=settings("keyshapes"),
         clips=CLIPS,
     threads: workflow.cores
     log:

@@ -29,7 +29,7 @@ rule choose_lambda:
         f"{RESULTS}/model/{{character}}/smoothing.json",
     params:
         code=code_hash("phoneme_model"),
-        synthesis=config["synthesis"],
+        synthesis=settings("synthesis"),
         clips=CLIPS,
     log:
         f"{RESULTS}/logs/choose_lambda/{{character}}.log",

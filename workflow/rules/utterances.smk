@@ -29,7 +29,7 @@ rule synthesize:
         f"{RESULTS}/trajectories/{{character}}/{{utt}}.npz",
     params:
         code=code_hash("synthesize"),
-        synthesis=config["synthesis"],
+        synthesis=settings("synthesis"),
     log:
         f"{RESULTS}/logs/synthesize/{{character}}/{{utt}}.log",
     script:

@@ -1,0 +1,238 @@
+"""Rerun semantics of the workflow: what a change makes Snakemake redo.
+
+Each test changes one thing in the finished run of ``pipeline_fixture.pipeline_run`` (or in a
+copy of it), asks Snakemake for a dry run (``-n``), reads the rules it would run from the
+"Job stats" table, and puts back what it changed.
+"""
+
+import ast
+import os
+import re
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from pipeline_fixture import (  # noqa: F401
+    CHARACTER, REPO, job_counts, pipeline_run, planned_jobs, run_pipeline,
+)
+
+TRAINING_RULES = {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights"}
+PER_UTTERANCE = {"align_utterance", "synthesize", "export_usd", "export_weights", "preview"}
+
+
+@contextmanager
+def restored(*paths):
+    """Put the files back (bytes and times) after the block."""
+    saved = [(Path(p), Path(p).read_bytes(), os.stat(p)) for p in paths]
+    try:
+        yield
+    finally:
+        for path, data, st in saved:
+            path.write_bytes(data)
+            os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def _dry(run, *args, **kwargs):
+    proc = run.snakemake("-n", *args, **kwargs)
+    return job_counts(proc.stdout), proc.stdout
+
+
+def _config_with(run, tmp_path, **sections):
+    """The fixture's config file with some top-level sections replaced."""
+    import yaml
+
+    config = yaml.safe_load(run.config.read_text())
+    config.update(sections)
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))  # Snakemake compares dict params in key order
+    return path
+
+
+def test_touching_every_input_reruns_nothing(pipeline_run):
+    run = pipeline_run
+    files = [run.config, run.utterance_sheet, *run.character_yaml.parent.rglob("*")]
+    for folder in ("demo", "frames", "alignment", "weights", "keyshapes", "characters", "utterances"):
+        files += (run.results / folder).rglob("*")
+    files = [f for f in files if f.is_file()]
+    stats = {f: os.stat(f) for f in files}
+    try:
+        for f in files:
+            os.utime(f)  # follows the cache symlinks: the cached file gets the new time
+        counts, out = _dry(run)
+    finally:
+        for f, st in stats.items():
+            os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert counts == {}, out[-3000:]
+    assert "Nothing to be done" in out
+
+
+def test_synthesis_parameter_reruns_synthesis_onwards_only(pipeline_run, tmp_path):
+    config = _config_with(pipeline_run, tmp_path, synthesis={"lambda": 0.05})
+    counts, out = _dry(pipeline_run, config_file=config)
+    n_utt = len(pipeline_run.utterances)
+    # choose_lambda holds lambda; evaluate uses the synthesis settings for its baselines
+    assert counts == {"choose_lambda": 1, "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt,
+                      "preview": n_utt, "evaluate": 1, "report": 1}, out[-3000:]
+
+
+def test_editing_a_sculpt_reruns_crossmapping_onwards(pipeline_run):
+    obj = pipeline_run.character_yaml.parent / "refined" / "keyshape_00.obj"
+    with restored(obj):
+        lines = obj.read_text().splitlines(keepends=True)
+        k = next(i for i, line in enumerate(lines) if line.startswith("v "))
+        x, y, z = (float(v) for v in lines[k].split()[1:4])
+        lines[k] = f"v {x + 0.05:.6f} {y:.6f} {z:.6f}\n"
+        obj.write_text("".join(lines))
+        counts, out = _dry(pipeline_run)
+    n_utt = len(pipeline_run.utterances)
+    assert counts == {"sculpt": 1, "crossmap": 1, "phoneme_model": 1, "choose_lambda": 1, "evaluate": 1,
+                      "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt, "preview": n_utt,
+                      "report": 1}, out[-3000:]
+
+
+def test_snapshot_package_comes_first_on_the_path(pipeline_run):
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(pipeline_run.src))
+    # from the work dir, as Snakemake and the job scripts run (python -c would put the cwd first)
+    out = subprocess.run([sys.executable, "-c", "import lipsync; print(lipsync.__file__)"], env=env,
+                         cwd=pipeline_run.work, capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(out).resolve() == (pipeline_run.src / "lipsync" / "__init__.py").resolve()
+
+
+def test_editing_meshik_reruns_the_rules_that_use_it(pipeline_run):
+    meshik = pipeline_run.src / "lipsync" / "meshik.py"
+    with restored(meshik):
+        meshik.write_text(meshik.read_text() + "\n# an edit\n")
+        counts, out = _dry(pipeline_run)
+    n_utt = len(pipeline_run.utterances)
+    # crossmap and export_usd hash meshik; the rest follow crossmap's new output
+    assert counts == {"crossmap": 1, "phoneme_model": 1, "choose_lambda": 1, "evaluate": 1,
+                      "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt, "preview": n_utt,
+                      "report": 1}, out[-3000:]
+    assert not (set(counts) & (TRAINING_RULES | {"sculpt", "align_utterance"}))
+
+
+def test_adding_an_utterance_runs_jobs_for_it_only(pipeline_run, tmp_path):
+    sheet = tmp_path / "utterances.tsv"
+    sheet.write_text(pipeline_run.utterance_sheet.read_text() + "line_extra\tWe will meet at the beach in June\t\t\n")
+    config = _config_with(pipeline_run, tmp_path, utterances={"sheet": str(sheet)})
+    proc = pipeline_run.snakemake("-n", config_file=config)
+    counts = job_counts(proc.stdout)
+    assert counts == {rule: 1 for rule in PER_UTTERANCE | {"report"}}, proc.stdout[-3000:]
+    jobs = [job for job in planned_jobs(proc.stdout) if job[0] != "all"]
+    assert sorted(rule for rule, _ in jobs) == sorted(counts)
+    for rule, wildcards in jobs:
+        if rule in PER_UTTERANCE:
+            assert "utt=line_extra" in wildcards, (rule, wildcards)
+
+
+def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run, tmp_path):
+    run = pipeline_run
+    work = tmp_path / "work"
+    shutil.copytree(run.work, work, symlinks=True, ignore=shutil.ignore_patterns("results"))
+    cached = {
+        "extract_frames": [f"frames/{c}.{ext}" for c in run.clips for ext in ("npz", "wav")],
+        "keyshapes": ["keyshapes/keyshapes.npz", "keyshapes/keyshapes.contact_sheet.png",
+                      "keyshapes/keyshapes.metrics.json"],
+        "crossmap": [f"crossmap/{CHARACTER}/crossmap.npz", f"crossmap/{CHARACTER}/crossmap.metrics.json"],
+        "phoneme_model": [f"model/{CHARACTER}/phonemes.json", f"model/{CHARACTER}/phonemes.png"],
+    }
+    targets = [f"results/{rel}" for files in cached.values() for rel in files]
+    proc = run_pipeline(run.src, work, *targets, config_file=run.config, cache_dir=run.cache)
+    for rule, files in cached.items():
+        for rel in files:
+            assert f"output file results/{rel} from cache" in proc.stdout, (rel, proc.stdout[-4000:])
+            # the clip's own entry (a cache key without the clip once gave every clip the first one's)
+            assert (work / "results" / rel).read_bytes() == (run.results / rel).read_bytes(), rel
+    # retrieved, not recomputed: the cached jobs' logs stay empty (Snakemake only creates them)
+    logs = work / "results" / "logs"
+    for log in [*(logs / "extract_frames").glob("*.log"), logs / "keyshapes.log",
+                logs / "crossmap" / f"{CHARACTER}.log", logs / "phoneme_model" / f"{CHARACTER}.log"]:
+        assert not log.exists() or log.stat().st_size == 0, log
+    assert (logs / "sculpt" / f"{CHARACTER}.log").stat().st_size > 0  # a job that did run logs
+    assert "Moving output file" not in proc.stdout  # nothing new stored
+
+
+# ------------------------------------------------------------------ code hashes
+
+
+def _rules_and_scripts():
+    """rule name -> (script file, RULE_MODULES key its code param hashes), from the .smk files."""
+    rules = {}
+    for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
+        for block in re.split(r"^rule ", smk.read_text(), flags=re.M)[1:]:
+            name = block.split(":", 1)[0].strip()
+            script = re.search(r'script:\s*\n\s*"([^"]+)"', block)
+            code = re.search(r'code=code_hash\("(\w+)"\)', block)
+            if script:
+                rules[name] = ((smk.parent / script.group(1)).resolve(), code.group(1) if code else None)
+    return rules
+
+
+def _rule_modules():
+    text = (REPO / "workflow" / "rules" / "common.smk").read_text()
+    start = text.index("RULE_MODULES = {")
+    node = ast.parse(text[start:text.index("}\n", start) + 2]).body[0].value
+    return ast.literal_eval(node)
+
+
+def _lipsync_imports(path, top_level_only=False):
+    """lipsync modules a file imports: anywhere in it, or only at module level."""
+    tree = ast.parse(Path(path).read_text())
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    names = set()
+    for node in nodes:
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "lipsync":
+            if node.module == "lipsync":
+                names |= {a.name for a in node.names}
+            else:
+                names.add(node.module.split(".")[1])
+        elif isinstance(node, ast.Import):
+            names |= {a.name.split(".")[1] for a in node.names if a.name.startswith("lipsync.")}
+    return names
+
+
+#: modules that do not shape any output: logging, errors, hashing, the version string
+NEUTRAL = {"runlog", "errors", "provenance", "__version__", "bench"}
+
+
+def _module_closure(modules):
+    """The modules and what they import at module level (always loaded with them), transitively.
+
+    Imports inside functions are left out: which of them a rule reaches depends on what it calls.
+    """
+    package = REPO / "lipsync"
+    todo, seen = list(modules), set()
+    while todo:
+        name = todo.pop()
+        if name in seen or name in NEUTRAL:
+            continue
+        seen.add(name)
+        path = package / f"{name}.py"
+        files = [path] if path.is_file() else sorted((package / name).rglob("*.py"))
+        for f in files:
+            todo += _lipsync_imports(f, top_level_only=True)
+    return seen
+
+
+def test_every_rule_has_a_code_hash():
+    rules = _rules_and_scripts()
+    modules = _rule_modules()
+    for rule, (script, key) in rules.items():
+        assert key in modules, f"rule {rule} has no code=code_hash(...) param"
+
+
+def test_code_hashes_cover_every_module_a_rule_runs():
+    rules = _rules_and_scripts()
+    modules = _rule_modules()
+    missing = {}
+    for rule, (script, key) in sorted(rules.items()):
+        used = _module_closure(_lipsync_imports(script)) - NEUTRAL
+        lack = used - set(modules.get(key, ()))
+        if lack:
+            missing[f"{rule} (RULE_MODULES[{key!r}])"] = sorted(lack)
+    assert not missing, "\n".join(f"{k}: add {', '.join(v)}" for k, v in missing.items())
