@@ -77,6 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from lipsync.errors import InputError
+from lipsync.meshes import read_polygon_mesh
 
 SCHEMA = Path(__file__).with_name("data") / "character.schema.yaml"
 #: tracking canonical frame (x subject's left, y down, z away from camera) -> +Y up, +Z to viewer
@@ -149,37 +150,8 @@ class Character:
 
 
 # --------------------------------------------------------------------------- meshes
-def _read_mesh(path):
-    """Read an OBJ/PLY in file vertex order.
-
-    Returns ``V`` (n, 3), ``F`` (m, 3) (pymeshlab's triangulation, the same as
-    :func:`lipsync.meshes.read_mesh`) and the original polygons ``counts`` (p,),
-    ``indices`` (sum(counts),), which export needs (lipsync.meshes keeps triangles only).
-    """
-    import pymeshlab
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("mesh file not found", path)
-    if path.suffix.lower() not in (".obj", ".ply"):
-        raise InputError("unsupported mesh format (use .obj or .ply)", path)
-    ms = pymeshlab.MeshSet()
-    try:
-        ms.load_new_mesh(str(path))
-    except pymeshlab.PyMeshLabException as exc:
-        raise InputError(f"cannot read mesh: {exc}", path) from None
-    m = ms.current_mesh()
-    polys = m.polygonal_face_list()
-    if not polys:
-        raise InputError("mesh has no faces", path)
-    counts = np.array([len(p) for p in polys], dtype=np.int64)
-    indices = np.concatenate(polys).astype(np.int64)
-    return (np.array(m.vertex_matrix(), dtype=np.float64),
-            np.array(m.face_matrix(), dtype=np.int64), counts, indices)
-
-
 def _read_vertices(path):
-    """Vertices (n, 3) and triangle count of a mesh file (faster than :func:`_read_mesh`)."""
+    """Vertices (n, 3) and triangle count of a mesh file (faster than :func:`lipsync.meshes.read_polygon_mesh`)."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -260,7 +232,7 @@ def _first_face_difference(counts, indices, character):
 
 def read_sculpt(path, character):
     """Read one sculpt file and check it (:func:`check_sculpt`); returns (n, 3) float."""
-    V, _, counts, indices = _read_mesh(path)
+    V, _, counts, indices = read_polygon_mesh(path)
     check_sculpt(V, character, path, counts, indices)
     return V
 
@@ -372,7 +344,7 @@ def load_character(path, keyshapes=None):
         mesh_path = resolve(doc["rest_mesh"])
         if not mesh_path.is_file():
             raise InputError(f"rest_mesh not found: {mesh_path}", path)
-        V, F, counts, indices = _read_mesh(mesh_path)
+        V, F, counts, indices = read_polygon_mesh(mesh_path)
         n = len(V)
         index_data = None
         if "index_file" in doc:

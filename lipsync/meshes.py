@@ -15,8 +15,8 @@ from lipsync.atomic import atomic_path
 from lipsync.errors import InputError
 
 
-def read_mesh(path):
-    """Read an OBJ or PLY mesh.
+def read_polygon_mesh(path):
+    """Read an OBJ or PLY mesh with its polygons as well as their triangulation.
 
     Parameters
     ----------
@@ -28,6 +28,10 @@ def read_mesh(path):
         Vertex positions, in file order (units of the file).
     F : (m, 3) int64
         Triangles (polygons are triangulated).
+    counts : (p,) int64
+        Vertices of each polygon (quads kept), for export.
+    indices : (sum(counts),) int64
+        The polygons' vertex ids, concatenated.
 
     Raises
     ------
@@ -58,6 +62,32 @@ def read_mesh(path):
         raise InputError("mesh has no faces", path)
     if not np.all(np.isfinite(V)):
         raise InputError("mesh has NaN or infinite vertex positions", path)
+    polygons = mesh.polygonal_face_list()
+    counts = np.array([len(p) for p in polygons], dtype=np.int64)
+    indices = np.concatenate(polygons).astype(np.int64)
+    return V, F, counts, indices
+
+
+def read_mesh(path):
+    """Read an OBJ or PLY mesh as triangles.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    V : (n, 3) float64
+        Vertex positions, in file order (units of the file).
+    F : (m, 3) int64
+        Triangles (polygons are triangulated).
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, no faces, or NaN/infinite positions.
+    """
+    V, F, _, _ = read_polygon_mesh(path)
     return V, F
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
+from lipsync.meshes import read_polygon_mesh
 from lipsync.render import (VIEWS, GLUnavailableError, MeshRenderer, triangulate,
                             vertex_normals)
 
@@ -13,17 +14,9 @@ SIZE = 256
 
 
 def _read_obj(path):
-    """Vertices and polygons of an OBJ (test-only reader: v and f lines)."""
-    vertices, counts, indices = [], [], []
-    with open(path) as fh:
-        for line in fh:
-            if line.startswith("v "):
-                vertices.append(line.split()[1:4])
-            elif line.startswith("f "):
-                face = [int(tok.split("/")[0]) - 1 for tok in line.split()[1:]]
-                counts.append(len(face))
-                indices.extend(face)
-    return np.array(vertices, dtype=float), np.array(counts), np.array(indices)
+    """Vertices and polygons (counts, indices) of a mesh file."""
+    V, _, counts, indices = read_polygon_mesh(path)
+    return V, counts, indices
 
 
 @pytest.fixture(scope="module")

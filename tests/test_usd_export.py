@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 import lipsync
 from lipsync.errors import InputError
+from lipsync.meshes import read_polygon_mesh
 from lipsync.usd_export import check_usd, read_metadata, read_points, write_animated_mesh
 
 SUFFIXES = (".usda", ".usdc", ".usdz")
@@ -17,17 +18,9 @@ ICT_SHAPES = ("jawOpen", "mouthSmile_L", "mouthPucker")
 
 
 def _read_obj(path):
-    """Vertices and polygons of an OBJ (test-only reader: v and f lines)."""
-    vertices, counts, indices = [], [], []
-    with open(path) as fh:
-        for line in fh:
-            if line.startswith("v "):
-                vertices.append(line.split()[1:4])
-            elif line.startswith("f "):
-                face = [int(tok.split("/")[0]) - 1 for tok in line.split()[1:]]
-                counts.append(len(face))
-                indices.extend(face)
-    return np.array(vertices, dtype=float), np.array(counts), np.array(indices)
+    """Vertices and polygons (counts, indices) of a mesh file."""
+    V, _, counts, indices = read_polygon_mesh(path)
+    return V, counts, indices
 
 
 @pytest.fixture(scope="module")

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lipsync.meshes import read_polygon_mesh
+
 FPS = 25
 
 
@@ -30,17 +32,9 @@ def _default_data():
 
 
 def _read_obj(path):
-    """Vertices and polygons (counts, indices) of an OBJ; only ``v`` and ``f`` lines."""
-    vertices, counts, indices = [], [], []
-    with open(path) as fh:
-        for line in fh:
-            if line.startswith("v "):
-                vertices.append(line.split()[1:4])
-            elif line.startswith("f "):
-                face = [int(tok.split("/")[0]) - 1 for tok in line.split()[1:]]
-                counts.append(len(face))
-                indices.extend(face)
-    return np.array(vertices, dtype=float), np.array(counts), np.array(indices)
+    """Vertices and polygons (counts, indices) of a mesh file."""
+    V, _, counts, indices = read_polygon_mesh(path)
+    return V, counts, indices
 
 
 def _animation(folder, frames, seed=0):
