@@ -21,13 +21,22 @@ an anchor (listed in ``auto_anchors_``); with ``auto_anchor=False`` such a compo
 Static triangles. Triangles that no example deforms (all ``T_k = I`` within ``static_tol``) have
 ``M(w) = (sum_k w_k) I``; their contribution is precomputed, so per-frame work runs only over the
 deformed ("active") triangles.
+
+Speed. The cost is Poisson solves (cholespy, ~1 ms per right-hand-side column on the ICT head,
+flat in the number of columns) and per-triangle kernels. A Gauss-Newton iteration needs one
+solve of 3 columns (the energy at the new weights, whose ``x`` also gives the next gradient);
+a Schur complement needs 3K more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats
+the frames as a clip: each frame starts from the better of ``w0`` and the previous frame's
+solution and reuses the previous frame's model, which BFGS updates keep close to the true
+Hessian, so few Schur complements are computed. Per-frame vertex arrays are vertex-major
+``(n, 3, T)``, the solver's right-hand-side layout.
 """
 
 import warnings
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit, prange
+from numba import njit
 from scipy.sparse.csgraph import connected_components
 
 from lipsync import deformation as dg
@@ -100,33 +109,40 @@ def _exp_and_jacobian(r0, r1, r2, R, J, want_j):
         _fill(J, b, c, r0, r1, r2, t2)
 
 
-@njit(parallel=True, cache=True)
-def _blend_kernel(Y, tri, coef, area, n):
-    """Per frame: M_t B_t for the active triangles scattered into G^T A (M B); and sum a |M B|^2.
+# The kernels are serial (nogil): on the shared 2-core machine numba's thread pool made them
+# 2-4x slower under load, and the per-frame work is small.
+@njit(cache=True, nogil=True)
+def _blend_kernel(Y, tri, coef, area, g0, s):
+    """Per frame: G^T A (M B) into a vertex-major (n, 3, T) array; and sum a |M B|^2 (T,).
 
-    Y (T, ma, 9): blended rotation vector (3) and blended S B (3x2 row-major).
+    Y (T, ma, 9): blended rotation vector (3) and blended S B (3x2 row-major) of the active
+    triangles; the static triangles add ``s_f g0`` (g0 (n, 3), s (T,) the weight sums).
     """
     T, ma = Y.shape[0], Y.shape[1]
-    rhs = np.zeros((T, n, 3))
+    n = g0.shape[0]
+    rhs = np.empty((n, 3, T))
+    for v in range(n):
+        for c in range(3):
+            for f in range(T):
+                rhs[v, c, f] = g0[v, c] * s[f]
     fwf = np.zeros(T)
-    for f in prange(T):
-        R = np.empty((3, 3))
-        J = np.empty((3, 3))
-        acc = 0.0
-        for t in range(ma):
+    R = np.empty((3, 3))
+    J = np.empty((3, 3))
+    # triangles outside, frames inside: a vertex's (3, T) block is touched once per triangle
+    for t in range(ma):
+        for f in range(T):
             y = Y[f, t]
             _exp_and_jacobian(y[0], y[1], y[2], R, J, False)
             for c in range(3):
                 m0 = R[c, 0] * y[3] + R[c, 1] * y[5] + R[c, 2] * y[7]
                 m1 = R[c, 0] * y[4] + R[c, 1] * y[6] + R[c, 2] * y[8]
-                acc += area[t] * (m0 * m0 + m1 * m1)
+                fwf[f] += area[t] * (m0 * m0 + m1 * m1)
                 for l in range(3):
-                    rhs[f, tri[t, l], c] += coef[t, 0, l] * m0 + coef[t, 1, l] * m1
-        fwf[f] = acc
+                    rhs[tri[t, l], c, f] += coef[t, 0, l] * m0 + coef[t, 1, l] * m1
     return rhs, fwf
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def _jacobian_kernel(Y, logs, P, tri, coef, area, n):
     """Per frame: sqrt(a) dF/dw (ma*6, K), G^T A dF/dw (n, 3, K) and <dF/dw_k, A F> (K).
 
@@ -137,7 +153,7 @@ def _jacobian_kernel(Y, logs, P, tri, coef, area, n):
     Jw = np.empty((T, ma * 6, K))
     gtwj = np.zeros((T, n, 3, K))
     jtwf = np.zeros((T, K))
-    for f in prange(T):
+    for f in range(T):
         R = np.empty((3, 3))
         Jl = np.empty((3, 3))
         Q = np.empty((3, 2))
@@ -177,20 +193,22 @@ def _jacobian_kernel(Y, logs, P, tri, coef, area, n):
     return Jw, gtwj, jtwf
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def _gradient_kernel(Y, x, logs, P, tri, g, area):
-    """Per frame: <dF/dw_k, A (D(x) - F)> summed over the active triangles, shape (T, K)."""
+    """Per frame: <dF/dw_k, A (D(x) - F)> summed over the active triangles, shape (T, K).
+
+    x (n, 3, T) vertex-major positions.
+    """
     T, ma = Y.shape[0], Y.shape[1]
     K = logs.shape[2]
     out = np.zeros((T, K))
-    for f in prange(T):
-        R = np.empty((3, 3))
-        Jl = np.empty((3, 3))
-        Q = np.empty((3, 2))
-        e = np.empty((3, 2))
-        Et = np.empty((3, 2))
-        acc = np.zeros(K)
-        for t in range(ma):
+    R = np.empty((3, 3))
+    Jl = np.empty((3, 3))
+    Q = np.empty((3, 2))
+    e = np.empty((3, 2))
+    Et = np.empty((3, 2))
+    for t in range(ma):  # triangles outside, frames inside (see _blend_kernel)
+        for f in range(T):
             y = Y[f, t]
             _exp_and_jacobian(y[0], y[1], y[2], R, Jl, True)
             a = area[t]
@@ -200,7 +218,7 @@ def _gradient_kernel(Y, x, logs, P, tri, g, area):
                 for j in range(2):
                     d = 0.0
                     for l in range(3):
-                        d += g[t, j, l] * x[f, tri[t, l], c]
+                        d += g[t, j, l] * x[tri[t, l], c, f]
                     e[c, j] = a * (d - Q[c, j])
             # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
             z0 = Q[1, 0] * e[2, 0] - Q[2, 0] * e[1, 0] + Q[1, 1] * e[2, 1] - Q[2, 1] * e[1, 1]
@@ -217,10 +235,19 @@ def _gradient_kernel(Y, x, logs, P, tri, g, area):
                 v = u0 * logs[t, 0, k] + u1 * logs[t, 1, k] + u2 * logs[t, 2, k]
                 for c in range(3):
                     v += P[t, c, 0, k] * Et[c, 0] + P[t, c, 1, k] * Et[c, 1]
-                acc[k] += v
-        for k in range(K):
-            out[f, k] = acc[k]
+                out[f, k] += v
     return out
+
+
+def _bfgs(H, s, y):
+    """BFGS update of models H (t, K, K) with steps s (t, K) and gradient changes y (t, K)."""
+    Hs = np.einsum("tkl,tl->tk", H, s)
+    sHs = np.einsum("tk,tk->t", s, Hs)
+    sy = np.einsum("tk,tk->t", s, y)
+    ok = (sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)) & (sHs > 0)
+    safe = lambda v: np.where(ok, v, 1.0)[:, None, None]  # noqa: E731
+    upd = y[:, :, None] * y[:, None, :] / safe(sy) - Hs[:, :, None] * Hs[:, None, :] / safe(sHs)
+    return H + np.where(ok[:, None, None], upd, 0.0)
 
 
 class MeshIKResult:
@@ -365,7 +392,7 @@ class MeshIK:
         # static triangles: F_t = s B_t with s = sum(w)
         Bs = np.zeros((len(F), 3, 2))
         Bs[static] = B[static]
-        self._g0 = self.G.T @ (np.repeat(w, 2)[:, None] * Bs.transpose(0, 2, 1).reshape(-1, 3))
+        self._g0 = np.ascontiguousarray(self.G.T @ (np.repeat(w, 2)[:, None] * Bs.transpose(0, 2, 1).reshape(-1, 3)))
         self._c_static = 2.0 * float(w[static].sum())
         self._systems = {}
         self._blend_system = self._system(self.anchors_)
@@ -390,31 +417,37 @@ class MeshIK:
         a = self.anchors_ if a is None else a
         return self.examples[:, a] - self.rest_V[a]  # (K, a, 3)
 
+    # Per-frame vertex arrays are vertex-major (n, 3, T): the layout the solver takes as
+    # right-hand sides (n, 3T), so no transposes between the kernels and the solves.
     def _rhs(self, W):
-        """G^T A M(w) B over all vertices (T, n, 3) and sum_t a_t |M_t B_t|^2 (T,)."""
+        """G^T A M(w) B over all vertices (n, 3, T) and sum_t a_t |M_t B_t|^2 (T,); and Y."""
         Y = (W @ self._E).reshape(len(W), len(self.active_), 9)
-        rhs, fwf = _blend_kernel(Y, self._tri, self._coef, self._area, self.n_vertices)
         s = W.sum(axis=1)
-        rhs += s[:, None, None] * self._g0
+        rhs, fwf = _blend_kernel(Y, self._tri, self._coef, self._area, self._g0, s)
         return rhs, fwf + s * s * self._c_static, Y
 
     def _poisson(self, system, rhs, fixed_pos):
-        """Solve the system for frames: rhs (T, n, 3), fixed_pos (T, |C|, 3) -> x (T, n, 3)."""
-        T = len(rhs)
-        b = rhs[:, system.free].transpose(1, 2, 0).reshape(len(system.free), 3 * T)
-        b = b - system.L_fC @ fixed_pos.transpose(1, 2, 0).reshape(len(system.fixed), 3 * T)
-        xf = system.factor.solve(b).reshape(len(system.free), 3, T).transpose(2, 0, 1)
-        x = np.empty((T, self.n_vertices, 3))
-        x[:, system.free] = xf
-        x[:, system.fixed] = fixed_pos
+        """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
+        T = rhs.shape[2]
+        nf, nc = len(system.free), len(system.fixed)
+        b = rhs[system.free].reshape(nf, 3 * T) - system.L_fC @ fixed_pos.reshape(nc, 3 * T)
+        x = np.empty((self.n_vertices, 3, T))
+        x[system.free] = system.factor.solve(b).reshape(nf, 3, T)
+        x[system.fixed] = fixed_pos
         return x
 
     def _energy(self, x, rhs, fwf):
-        Lx = (self.L @ x.transpose(1, 2, 0).reshape(self.n_vertices, -1)).reshape(self.n_vertices, 3, -1)
-        return np.einsum("vct,tvc->t", Lx, x) - 2 * np.einsum("tvc,tvc->t", x, rhs) + fwf, Lx
+        n = self.n_vertices
+        Lx = (self.L @ x.reshape(n, -1)).reshape(n, 3, -1)
+        return np.einsum("vct,vct->t", x, Lx - 2 * rhs) + fwf, Lx
+
+    def _fixed_positions(self, W, D, base=None):
+        """Fixed vertices (|C|, 3, T): ``base`` (T, |C|, 3) (default rest anchors) + sum_k w_k D_k."""
+        lin = np.einsum("kac,tk->act", D, W)
+        return lin + (self.rest_V[self.anchors_][:, :, None] if base is None else base.transpose(1, 2, 0))
 
     # -- public API ----------------------------------------------------------------------
-    def blend(self, weights, chunk=64):
+    def blend(self, weights, chunk=32, threads=2):
         """Nonlinear blend with given weights: one Poisson solve per frame.
 
         Parameters
@@ -422,6 +455,10 @@ class MeshIK:
         weights : (T, K) or (K,) float
         chunk : int
             Frames solved together (memory ~ chunk * n * 50 bytes).
+        threads : int
+            2: build the next chunk's right-hand sides (numba, without the GIL) in a worker
+            thread while this chunk is solved (the solver holds the GIL); 1: all in this thread.
+            The results are identical.
 
         Returns
         -------
@@ -431,11 +468,23 @@ class MeshIK:
         out = np.empty((len(W), self.n_vertices, 3))
         sysb = self._blend_system
         D = self._anchor_delta()
-        for i in range(0, len(W), chunk):
+        starts = range(0, len(W), chunk)
+        if threads > 1 and len(starts) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(1) as pool:
+                pending = pool.submit(self._rhs, W[:chunk])
+                for i in starts:
+                    rhs = pending.result()[0]
+                    if i + chunk < len(W):
+                        pending = pool.submit(self._rhs, W[i + chunk:i + 2 * chunk])
+                    Wc = W[i:i + chunk]
+                    out[i:i + chunk] = self._poisson(sysb, rhs, self._fixed_positions(Wc, D)).transpose(2, 0, 1)
+            return out
+        for i in starts:
             Wc = W[i:i + chunk]
             rhs, _, _ = self._rhs(Wc)
-            fixed = self.rest_V[self.anchors_] + np.einsum("tk,kac->tac", Wc, D)
-            out[i:i + chunk] = self._poisson(sysb, rhs, fixed)
+            out[i:i + chunk] = self._poisson(sysb, rhs, self._fixed_positions(Wc, D)).transpose(2, 0, 1)
         return out
 
     def linear_blend(self, weights):
@@ -450,8 +499,8 @@ class MeshIK:
         Y = targets.reshape(len(targets), -1).T
         return np.linalg.lstsq(A, Y, rcond=None)[0].T
 
-    def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=5, chunk=8,
-              return_points=True, raise_on_failure=False):
+    def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=None, chunk=8,
+              return_points=True, raise_on_failure=False, sequence=True, secant=True):
         """MeshIK: weights and meshes whose control vertices sit exactly on the targets.
 
         Minimises ``sum_t a_t ||D_t(x) - M_t(w) B_t||^2`` over ``x`` and ``w`` with
@@ -473,22 +522,34 @@ class MeshIK:
             Relative step tolerance.
         max_iter : int
             Gauss-Newton iterations per frame at most.
-        refresh : int
+        refresh : int, optional
             Recompute the K x K Schur complement every ``refresh`` iterations and after any
             shortened step (1: plain Gauss-Newton; larger: cheaper iterations that reuse it
             with the exact gradient; 0: only at the start and after shortened steps).
+            Default: 10 with ``sequence=True`` (the BFGS-updated model rarely needs it), else 5.
         chunk : int
             Frames processed together (memory ~ chunk * (n + 6 m) * K * 16 bytes).
         return_points : bool
             Also return the meshes.
         raise_on_failure : bool
             Raise :class:`~lipsync.errors.ConvergenceError` if a frame hits ``max_iter``.
+        sequence : bool
+            The frames are a sequence (consecutive frames of a clip). The frames are split
+            into ``chunk`` contiguous segments solved side by side; within a segment each
+            frame starts from ``w0`` or from the previous frame's solution, whichever has
+            the lower energy, and takes the previous frame's Schur complement as its first
+            Gauss-Newton model (refreshed after ``refresh`` iterations or a shortened step).
+            The gradient is exact, so this changes the path, not the minimum; it needs
+            far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
+            Schur complement (the reference path).
 
         Returns
         -------
         MeshIKResult
         """
         n, K = self.n_vertices, self.n_examples
+        if refresh is None:
+            refresh = 10 if sequence else 5
         ids = np.asarray(control_ids)
         if ids.ndim != 1 or len(ids) == 0 or not np.issubdtype(ids.dtype, np.integer):
             raise InputError("control_ids must be a non-empty 1-D integer array", self.name)
@@ -528,14 +589,31 @@ class MeshIK:
         energy = np.zeros(T)
         points = np.empty((T, n, 3)) if return_points else None
         err = np.zeros(T)
-        for i0 in range(0, T, chunk):
-            sl = slice(i0, min(T, i0 + chunk))
-            out = self._gauss_newton(system, W[sl], base[sl], D, LfCD, DLD, fixed_ids,
-                                     tol, max_iter, refresh)
-            W[sl], x, iters[sl], conv[sl], energy[sl] = out
-            err[sl] = np.linalg.norm(x[:, ids] - Yt[sl], axis=2).max(axis=1)
+        if sequence:
+            # step j solves frame j of every segment; each segment carries its last solution
+            # and Schur complement to its next frame
+            nseg = max(1, min(chunk, T))
+            starts = np.linspace(0, T, nseg + 1).astype(np.int64)
+            lengths = np.diff(starts)
+            W_seg = np.zeros((nseg, K))
+            H_seg = np.zeros((nseg, K, K))
+            batches = []
+            for j in range(int(lengths.max())):
+                slots = np.nonzero(lengths > j)[0]
+                batches.append((starts[slots] + j, slots, j > 0))
+        else:
+            batches = [(np.arange(i0, min(T, i0 + chunk)), None, False)
+                       for i0 in range(0, T, chunk)]
+        for sl, slots, carry in batches:
+            out = self._gauss_newton(system, W[sl], base[sl], D, LfCD, DLD, fixed_ids, tol, max_iter,
+                                     refresh, W_prev=W_seg[slots] if carry else None,
+                                     H0=H_seg[slots] if carry else None, secant=secant)
+            W[sl], x, iters[sl], conv[sl], energy[sl], H = out
+            if slots is not None:
+                W_seg[slots], H_seg[slots] = W[sl], H
+            err[sl] = np.linalg.norm(x[ids].transpose(2, 0, 1) - Yt[sl], axis=2).max(axis=1)
             if return_points:
-                points[sl] = x
+                points[sl] = x.transpose(2, 0, 1)
         if raise_on_failure and not conv.all():
             raise ConvergenceError(f"MeshIK did not converge in {max_iter} iterations for "
                                    f"{int((~conv).sum())} of {T} frames; raise max_iter or tol")
@@ -543,8 +621,7 @@ class MeshIK:
 
     def _state(self, system, W, base, D):
         rhs, fwf, Y = self._rhs(W)
-        fixed = base + np.einsum("tk,kac->tac", W, D)
-        x = self._poisson(system, rhs, fixed)
+        x = self._poisson(system, rhs, self._fixed_positions(W, D, base))
         E, Lx = self._energy(x, rhs, fwf)
         return rhs, Y, x, E, Lx
 
@@ -575,28 +652,48 @@ class MeshIK:
     def _gradient(self, W, Y, x, rhs, Lx, D, fixed_ids):
         """psi^T A e for frames (t, K): the negative half-gradient of the energy in w."""
         act = _gradient_kernel(Y, x, self._logs_k, self._P_k, self._tri, self._g, self._area)
-        static = np.einsum("tvc,vc->t", x, self._g0) - W.sum(axis=1) * self._c_static
-        gtwe_C = Lx[fixed_ids].transpose(2, 0, 1) - rhs[:, fixed_ids]  # (t, |C|, 3)
-        return act + static[:, None] - np.einsum("kac,tac->tk", D, gtwe_C)
+        static = np.einsum("vct,vc->t", x, self._g0) - W.sum(axis=1) * self._c_static
+        gtwe_C = Lx[fixed_ids] - rhs[fixed_ids]  # (|C|, 3, t)
+        return act + static[:, None] - np.einsum("kac,act->tk", D, gtwe_C)
 
-    def _gauss_newton(self, system, W, base, D, LfCD, DLD, fixed_ids, tol, max_iter, refresh):
+    def _gauss_newton(self, system, W, base, D, LfCD, DLD, fixed_ids, tol, max_iter, refresh,
+                      W_prev=None, H0=None, secant=False):
+        """Gauss-Newton for frames; W_prev: alternative starts, H0: initial models (T, K, K).
+
+        ``secant``: BFGS-update the model with the exact gradients' differences between
+        iterates, which adds the curvature Gauss-Newton leaves out (the blend's second
+        derivatives against the residual) and makes a reused model improve.
+        """
         T, K = W.shape
         iters = np.zeros(T, dtype=np.int64)
         conv = np.zeros(T, dtype=bool)
-        rhs, Y, x, E, Lx = self._state(system, W, base, D)
-        H = np.zeros((T, K, K))
-        stale = np.ones(T, dtype=bool)  # frames whose Schur complement must be recomputed
+        if W_prev is None:
+            rhs, Y, x, E, Lx = self._state(system, W, base, D)
+        else:  # start from whichever of W and W_prev has the lower energy
+            Wc = np.concatenate([W, W_prev])
+            rhs, Y, x, E, Lx = self._state(system, Wc, np.concatenate([base, base]), D)
+            pick = np.where(E[T:] < E[:T], np.arange(T, 2 * T), np.arange(T))
+            W, rhs, Y, x, E, Lx = Wc[pick], rhs[:, :, pick], Y[pick], x[:, :, pick], E[pick], Lx[:, :, pick]
+        H = np.zeros((T, K, K)) if H0 is None else np.array(H0, dtype=np.float64)
+        stale = np.full(T, H0 is None)  # frames whose Schur complement must be recomputed
+        s_last, g_last = np.zeros((T, K)), np.zeros((T, K))
+        have_pair = np.zeros(T, dtype=bool)
         todo = np.arange(T)
         for it in range(max_iter):
             if len(todo) == 0:
                 break
-            if refresh and it % refresh == 0:
+            if refresh and it > 0 and it % refresh == 0:
                 stale[todo] = True
             redo = todo[stale[todo]]
             if len(redo):
                 H[redo] = self._hessian(system, W[redo], Y[redo], D, LfCD, DLD, fixed_ids)
                 stale[redo] = False
-            grad = self._gradient(W[todo], Y[todo], x[todo], rhs[todo], Lx[:, :, todo], D, fixed_ids)
+            grad = self._gradient(W[todo], Y[todo], x[:, :, todo], rhs[:, :, todo], Lx[:, :, todo], D,
+                                  fixed_ids)
+            if secant:
+                upd = np.nonzero(have_pair[todo])[0]
+                if len(upd):
+                    H[todo[upd]] = _bfgs(H[todo[upd]], s_last[todo[upd]], g_last[todo[upd]] - grad[upd])
             step = np.linalg.solve(H[todo], grad[..., None])[..., 0]
             # step halving where the energy would rise
             nt = len(todo)
@@ -610,20 +707,23 @@ class MeshIK:
                 if _half == 11:  # no descent along this step: keep the current state
                     alpha[worse] = 0.0
                     Wn[worse] = W[todo[worse]]
-                    rn[worse], Yn[worse], xn[worse] = rhs[todo[worse]], Y[todo[worse]], x[todo[worse]]
+                    rn[:, :, worse], Yn[worse] = rhs[:, :, todo[worse]], Y[todo[worse]]
+                    xn[:, :, worse] = x[:, :, todo[worse]]
                     En[worse] = E[todo[worse]]
                     Lxn[:, :, worse] = Lx[:, :, todo[worse]]
                     break
                 alpha[worse] *= 0.5
                 Wn[worse] = W[todo[worse]] + alpha[worse, None] * step[worse]
                 r2, Y2, x2, E2, L2 = self._state(system, Wn[worse], base[todo[worse]], D)
-                rn[worse], Yn[worse], xn[worse], En[worse] = r2, Y2, x2, E2
+                rn[:, :, worse], Yn[worse], xn[:, :, worse], En[worse] = r2, Y2, x2, E2
                 Lxn[:, :, worse] = L2
-            W[todo], x[todo], E[todo], Y[todo], rhs[todo] = Wn, xn, En, Yn, rn
+            W[todo], E[todo], Y[todo] = Wn, En, Yn
+            x[:, :, todo], rhs[:, :, todo] = xn, rn
             Lx[:, :, todo] = Lxn
             iters[todo] += 1
+            s_last[todo], g_last[todo], have_pair[todo] = alpha[:, None] * step, grad, alpha > 0
             stale[todo[alpha < 1]] = True  # a shortened step: the reused model was poor
             small = np.abs(alpha[:, None] * step).max(axis=1) <= tol * np.maximum(1, np.abs(Wn).max(axis=1))
             conv[todo[small]] = True
             todo = todo[~small]
-        return W, x, iters, conv, E
+        return W, x, iters, conv, E, H

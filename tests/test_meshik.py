@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 
 from lipsync import deformation as dg
 from lipsync.errors import InputError
-from lipsync.meshik import MeshIK, _jacobian_kernel
+from lipsync.meshik import MeshIK, _bfgs, _jacobian_kernel
 
 
 # -- synthetic meshes ---------------------------------------------------------------------
@@ -245,6 +245,56 @@ def test_meshik_warm_start_and_no_points(rotated_grid):
     assert_allclose(res.weights, w, atol=1e-6)
 
 
+def smooth_weights(T, K, seed):
+    """Smooth random weight trajectories (T, K) around 1/K, consecutive frames close."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, T)[:, None]
+    phase, freq = rng.uniform(0, 2 * np.pi, K), rng.uniform(0.5, 2.0, K)
+    return 1.0 / K + 0.25 * np.sin(2 * np.pi * freq * t + phase)
+
+
+def test_sequence_path_matches_reference_path_on_small_mesh(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(12, 4, seed=5)
+    w[7] = [0.1, 0.6, -0.1, 0.4]  # a jump: the previous frame's solution is a poor start here
+    truth = mk.blend(w)
+    controls = np.array([3, 17, 30, 44, 58])
+    ref = mk.solve(controls, truth[:, controls], tol=1e-11, sequence=False, secant=False)
+    for chunk in (1, 3, 8):
+        fast = mk.solve(controls, truth[:, controls], tol=1e-11, chunk=chunk)
+        assert fast.converged.all()
+        assert_allclose(fast.weights, ref.weights, atol=1e-7)
+        assert_allclose(fast.points, ref.points, atol=1e-7)
+        assert_allclose(fast.energy, ref.energy, atol=1e-12)
+    # secant updates without the sequence, and the sequence without them, agree too
+    for kw in (dict(sequence=False), dict(secant=False)):
+        other = mk.solve(controls, truth[:, controls], tol=1e-11, **kw)
+        assert_allclose(other.weights, ref.weights, atol=1e-7)
+
+
+def test_bfgs_update_satisfies_secant_equation_and_skips_negative_curvature():
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(3, 5, 5))
+    H = A @ A.transpose(0, 2, 1) + 5 * np.eye(5)
+    s = rng.normal(size=(3, 5))
+    M = rng.normal(size=(3, 5, 5))
+    y = np.einsum("tkl,tl->tk", M @ M.transpose(0, 2, 1) + np.eye(5), s)  # s . y > 0
+    y[2] = -s[2]  # negative curvature: no update
+    Hn = _bfgs(H, s, y)
+    assert_allclose(np.einsum("tkl,tl->tk", Hn[:2], s[:2]), y[:2], rtol=1e-10, atol=1e-10)
+    assert_allclose(Hn, Hn.transpose(0, 2, 1), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(Hn[:2]) > 0)  # stays positive definite
+    assert_allclose(Hn[2], H[2])
+
+
+def test_blend_threads_and_chunks_give_identical_meshes(bent_bar):
+    V, F, X, mk = bent_bar
+    w = smooth_weights(9, 3, seed=7)
+    one = mk.blend(w, chunk=2, threads=1)
+    assert np.array_equal(mk.blend(w, chunk=2, threads=2), one)
+    assert_allclose(mk.blend(w), one, atol=1e-12)
+
+
 def test_components_without_anchor_are_auto_anchored_or_rejected():
     V1, F1 = grid(5, 4)
     V = np.concatenate([V1, V1 + [10.0, 0, 0]])
@@ -361,3 +411,18 @@ def test_ict_meshik_recovers_examples_and_is_optimal_on_blends(ict_face):
     # mixed frame: the blend is not integrable, so MeshIK's minimum lies near (not at) the truth
     assert np.abs(res.weights[2] - w[2]).max() <= 0.3
     assert np.linalg.norm(res.points[2] - truth[2], axis=1).max() <= 0.1  # 1 mm
+
+
+def test_ict_fast_path_matches_reference_path(ict_face):
+    from lipsync.bench.meshik import weight_trajectories
+
+    mk, controls = ict_face
+    w = weight_trajectories(6, mk.n_examples, seed=3)
+    targets = mk.blend(w)[:, controls]
+    kw = dict(tol=1e-6, max_iter=100)  # plain Gauss-Newton needs 69 iterations on frame 4
+    ref = mk.solve(controls, targets, sequence=False, secant=False, **kw)
+    fast = mk.solve(controls, targets, chunk=2, **kw)  # two segments of three frames
+    assert ref.converged.all() and fast.converged.all()
+    assert np.abs(fast.weights - ref.weights).max() <= 2e-5
+    assert np.linalg.norm(fast.points - ref.points, axis=2).max() <= 2e-5  # cm
+    assert np.all(np.abs(fast.energy - ref.energy) <= 1e-7 * np.median(ref.energy))

@@ -6,14 +6,23 @@ the kit's rigid vertices that no example moves by 1e-3 cm or more
 landmarks). Seeded convex weight trajectories (smooth, a few shapes active at a time) drive
 (a) the blend-only Poisson solve, (b) full MeshIK on targets taken from that blend (so the
 recovered weights can be compared with the true ones), (c) linear blendshapes; for the full
-head and for the face area (vertices 0..9408). Times are wall-clock medians of whole batches
-divided by the frame count, measured after a warm-up call (numba compilation excluded).
+head and for the face area (vertices 0..9408). Times are wall-clock times of whole batches
+divided by the frame count, measured after a warm-up call (numba compilation excluded); CPU
+times and the load average are recorded too (the machine is shared).
+
+MeshIK runs three ways on the same targets: the fast default (``sequence=True``: frames in
+segments, warm start from the previous frame, reused and BFGS-updated Schur complement), the
+reference path (``sequence=False, secant=False``: every frame on its own, the previous
+implementation) and a tight reference (reference path with ``tol=1e-9``) on the first
+``--reference-frames`` frames; the weight and mesh differences to the tight reference say how
+well each converged.
 """
 
 import argparse
 import cProfile
 import io
 import json
+import os
 import pstats
 import time
 from pathlib import Path
@@ -80,7 +89,37 @@ def _profile(fn, top=10):
     return rows
 
 
-def run_case(label, V, F, X, rigid, controls, weights, solve_frames):
+def _solver_counts(fn):
+    """Run fn counting Poisson right-hand-side columns and Schur complements; returns the counts."""
+    from lipsync import meshik
+
+    counts = {"solver_columns": 0, "schur_complements": 0}
+    solve, hessian = meshik._Factor.solve, meshik.MeshIK._hessian
+
+    def counting_solve(self, b):
+        counts["solver_columns"] += 1 if b.ndim == 1 else b.shape[1]
+        return solve(self, b)
+
+    def counting_hessian(self, system, W, *args):
+        counts["schur_complements"] += len(W)
+        return hessian(self, system, W, *args)
+
+    meshik._Factor.solve, meshik.MeshIK._hessian = counting_solve, counting_hessian
+    try:
+        fn()
+    finally:
+        meshik._Factor.solve, meshik.MeshIK._hessian = solve, hessian
+    return counts
+
+
+def _difference(res, ref):
+    return {"weights_max": float(np.abs(res.weights - ref.weights).max()),
+            "weights_median_of_frame_max": float(np.median(np.abs(res.weights - ref.weights).max(axis=1))),
+            "mesh_max": float(np.linalg.norm(res.points - ref.points, axis=2).max()),
+            "energy_max_relative_to_median": float(np.abs(res.energy - ref.energy).max() / np.median(ref.energy))}
+
+
+def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=30):
     from lipsync.meshik import MeshIK
 
     moved = np.abs(X - V).max(axis=(0, 2))
@@ -102,10 +141,20 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames):
     c_solve = _CPU[0]
     n_gn = min(30, solve_frames)
     res_gn, t_gn = _timed(mk.solve, controls, targets[:n_gn], refresh=1)
+    n_ref = min(ref_frames, solve_frames)
+    res_ref, t_ref = _timed(mk.solve, controls, targets[:n_ref], sequence=False, secant=False)
+    c_ref = _CPU[0]
+    tight, _ = _timed(mk.solve, controls, targets[:n_ref], sequence=False, secant=False, tol=1e-9,
+                      max_iter=100)
+    fast_sub = mk.solve(controls, targets[:n_ref])
+    per_frame = lambda c: {k: v / n_ref for k, v in c.items()}  # noqa: E731
+    counts_fast = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref])))
+    counts_ref = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref], sequence=False,
+                                                           secant=False)))
     werr = np.abs(res.weights - weights[:solve_frames]).max(axis=1)
     perr = np.linalg.norm(res.points - pts[:solve_frames], axis=2).max(axis=1)
     w_lin = mk.linear_weights(controls, targets)
-    prof_frames = min(16, solve_frames)
+    prof_frames = min(64, solve_frames)
     profile = _profile(lambda: mk.solve(controls, targets[:prof_frames]))
     profile_blend = _profile(lambda: mk.blend(weights[:64]), top=6)
     out = {
@@ -120,8 +169,20 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames):
         "meshik_first_call_s (factorisation + 1 frame)": t_factor,
         "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
         "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
-        "meshik_settings": "defaults: tol=1e-4, refresh=5 (Schur complement every 5 iterations and after shortened steps)",
+        "meshik_settings": "defaults: tol=1e-4, chunk=8, sequence=True, secant=True, refresh=10",
+        "meshik_per_frame_counts": counts_fast,
+        "reference_path": {
+            "settings": "sequence=False, secant=False, refresh=5 (the previous implementation), first frames",
+            "frames": n_ref, "ms_per_frame": 1e3 * t_ref / n_ref, "fps": n_ref / t_ref,
+            "cpu_ms_per_frame": 1e3 * c_ref / n_ref,
+            "iterations_mean": float(res_ref.iterations.mean()),
+            "per_frame_counts": counts_ref},
+        "vs_tight_reference (tol=1e-9, same frames)": {
+            "tight_iterations_mean": float(tight.iterations.mean()),
+            "fast_default": _difference(fast_sub, tight),
+            "reference_default": _difference(res_ref, tight)},
         "gauss_newton_iterations": {"median": float(np.median(res.iterations)),
+                                    "mean": float(res.iterations.mean()),
                                     "max": int(res.iterations.max()),
                                     "converged": int(res.converged.sum())},
         "plain_gauss_newton_refresh1": {
@@ -148,17 +209,20 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--meshik-frames", type=int, default=300)
     ap.add_argument("--part", choices=("full", "face", "both"), default="both")
+    ap.add_argument("--reference-frames", type=int, default=30)
     args = ap.parse_args(argv)
     V, F, X, rigid, landmarks = load_ict(args.ict_dir)
     controls = np.unique(np.concatenate([landmarks[48:68], landmarks[3:14]]))
     weights = weight_trajectories(args.frames, len(X))
     result = {"goals": GOALS, "note": "2-core machine shared with other jobs: numbers measured under load",
-              "shapes": ["neutral", *SHAPES]}
+              "load_average_start": list(os.getloadavg()), "shapes": ["neutral", *SHAPES]}
     n_solve = min(args.meshik_frames, args.frames)
     if args.part in ("full", "both"):
-        result["full_head"] = run_case("full", V, F, X, rigid, controls, weights, n_solve)
+        result["full_head"] = run_case("full", V, F, X, rigid, controls, weights, n_solve,
+                                       args.reference_frames)
     if args.part in ("face", "both"):
         Vf, Ff, Xf = face_area(V, F, X)
         result["face_area"] = run_case("face", Vf, Ff, Xf, rigid, controls[controls < FACE_VERTICES],
-                                       weights, n_solve)
+                                       weights, n_solve, args.reference_frames)
+    result["load_average_end"] = list(os.getloadavg())
     return result
