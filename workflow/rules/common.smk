@@ -20,11 +20,13 @@ RULE_MODULES = {
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
     "align_utterance": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
     "synthesize": ("synthesis", "phonemes", "alignment", "arpabet", "atomic"),
-    "export_usd": ("usd_export", "meshik", "deformation", "weights_export", "crossmap", "characters", "atomic"),
-    "preview": ("render", "preview", "usd_export", "characters", "atomic"),
+    "export_usd": (
+        "usd_export", "meshik", "deformation", "weights_export", "crossmap", "characters", "meshes", "atomic",
+    ),
+    "preview": ("render", "preview", "usd_export", "characters", "meshes", "atomic"),
     "evaluate": (
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "characters",
-        "keyshapes", "features", "meshik", "deformation", "atomic",
+        "keyshapes", "features", "meshik", "deformation", "meshes", "atomic",
     ),
     "report": ("report", "alignment", "arpabet", "atomic"),
 }
