@@ -11,7 +11,9 @@ with logged(snakemake.log[0]) as log:
     sculpts = load_sculpts(snakemake.input.sculpts)
     points = read_points(snakemake.input.usd)
     fps = read_metadata(snakemake.input.usd)["fps"]
+    # frame the face (the iBUG-68 landmarks) rather than the whole head, so the mouth is large
+    face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:
-        renderer.fit(points)
+        renderer.fit(points, vertex_ids=face)
         make_preview(snakemake.output[0], renderer, points, fps, snakemake.input.wav)
     log.info("%d frames at %g fps", len(points), fps)
