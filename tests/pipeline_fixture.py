@@ -16,16 +16,13 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from workflow_helpers import REPO, run_snakemake
 
-REPO = Path(__file__).resolve().parents[1]
-SNAKEMAKE = Path(sys.executable).with_name("snakemake")
 #: What the snapshot holds: the workflow and the library it imports.
 SNAPSHOT = ("Snakefile", "config.yaml", "workflow", "profiles", "lipsync")
 CHARACTER = "actor"
@@ -86,24 +83,9 @@ def run_pipeline(src, workdir, *args, config_file=None, check=True, cache_dir=No
     subprocess.CompletedProcess
         ``stdout`` holds stdout and stderr together.
     """
-    src, workdir = Path(src), Path(workdir)
-    full_env = dict(os.environ)
-    full_env["SNAKEMAKE_OUTPUT_CACHE"] = str(cache_dir or workdir / "cache")
-    full_env["PYTHONPATH"] = os.pathsep.join([str(src)] + [p for p in [os.environ.get("PYTHONPATH")] if p])
-    full_env.update(env or {})
-    cmd = [
-        str(SNAKEMAKE), "--snakefile", str(src / "Snakefile"), "--directory", str(workdir),
-        "--profile", str(src / "profiles" / "default"), "--cores", "2",
-    ]
-    # targets go before --configfile, which takes every word up to the next option
-    cmd += list(args)
-    if config_file is not None:
-        cmd += ["--configfile", str(config_file)]
-    proc = subprocess.run(cmd, cwd=workdir, env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          text=True, timeout=timeout)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-6000:]}")
-    return proc
+    pythonpath = os.pathsep.join([str(src)] + [p for p in [os.environ.get("PYTHONPATH")] if p])
+    return run_snakemake(workdir, *args, config_file=config_file, check=check, cache_dir=cache_dir,
+                         timeout=timeout, src=src, env={"PYTHONPATH": pythonpath, **(env or {})})
 
 
 _STATS_ROW = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s+(\d+)\s*$")

@@ -9,7 +9,7 @@ REPO = Path(__file__).resolve().parents[1]
 SNAKEMAKE = Path(sys.executable).with_name("snakemake")
 
 
-def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, timeout=1800):
+def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, timeout=1800, src=REPO, env=None):
     """Run ``snakemake`` on the project's Snakefile with ``workdir`` as working directory.
 
     Parameters
@@ -25,24 +25,29 @@ def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, 
     cache_dir : Path, optional
         ``SNAKEMAKE_OUTPUT_CACHE``; default a ``cache`` folder inside ``workdir`` so tests
         never share the user's cache.
+    src : Path
+        The folder holding the Snakefile and profiles (default: this repository).
+    env : dict, optional
+        More environment variables.
 
     Returns
     -------
     subprocess.CompletedProcess
         With ``stdout`` holding stdout and stderr together.
     """
-    workdir = Path(workdir)
-    env = dict(os.environ)
-    env["SNAKEMAKE_OUTPUT_CACHE"] = str(cache_dir or workdir / "cache")
+    workdir, src = Path(workdir), Path(src)
+    full_env = dict(os.environ)
+    full_env["SNAKEMAKE_OUTPUT_CACHE"] = str(cache_dir or workdir / "cache")
+    full_env.update(env or {})
     cmd = [
-        str(SNAKEMAKE), "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
-        "--profile", str(REPO / "profiles" / "default"), "--cores", "2",
+        str(SNAKEMAKE), "--snakefile", str(src / "Snakefile"), "--directory", str(workdir),
+        "--profile", str(src / "profiles" / "default"), "--cores", "2",
     ]
     # targets before --configfile: Snakemake would read them as more config files
     cmd += list(args)
     if config_file is not None:
         cmd += ["--configfile", str(config_file)]
-    proc = subprocess.run(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    proc = subprocess.run(cmd, cwd=workdir, env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           text=True, timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-6000:]}")
