@@ -13,17 +13,11 @@ from lipsync.render import (VIEWS, GLUnavailableError, MeshRenderer, triangulate
 SIZE = 256
 
 
-def _read_obj(path):
-    """Vertices and polygons (counts, indices) of a mesh file."""
-    V, _, counts, indices = read_polygon_mesh(path)
-    return V, counts, indices
-
-
 @pytest.fixture(scope="module")
 def head(ict_dir):
     folder = ict_dir / "FaceXModel"
-    rest, counts, indices = _read_obj(folder / "generic_neutral_mesh.obj")
-    jaw = _read_obj(folder / "jawOpen.obj")[0]
+    rest, _, counts, indices = read_polygon_mesh(folder / "generic_neutral_mesh.obj")
+    jaw = read_polygon_mesh(folder / "jawOpen.obj")[0]
     landmarks = json.loads((folder / "vertex_indices.json").read_text())["idx_to_landmark_verts"]
     return rest, jaw, triangulate(counts, indices), np.array(landmarks)
 

@@ -17,17 +17,11 @@ SUFFIXES = (".usda", ".usdc", ".usdz")
 ICT_SHAPES = ("jawOpen", "mouthSmile_L", "mouthPucker")
 
 
-def _read_obj(path):
-    """Vertices and polygons (counts, indices) of a mesh file."""
-    V, _, counts, indices = read_polygon_mesh(path)
-    return V, counts, indices
-
-
 @pytest.fixture(scope="module")
 def ict(ict_dir):
     folder = ict_dir / "FaceXModel"
-    rest, counts, indices = _read_obj(folder / "generic_neutral_mesh.obj")
-    sculpts = {name: _read_obj(folder / f"{name}.obj")[0] for name in ICT_SHAPES}
+    rest, _, counts, indices = read_polygon_mesh(folder / "generic_neutral_mesh.obj")
+    sculpts = {name: read_polygon_mesh(folder / f"{name}.obj")[0] for name in ICT_SHAPES}
     return rest, counts, indices, sculpts
 
 

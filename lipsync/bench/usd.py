@@ -31,15 +31,9 @@ def _default_data():
     return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
-def _read_obj(path):
-    """Vertices and polygons (counts, indices) of a mesh file."""
-    V, _, counts, indices = read_polygon_mesh(path)
-    return V, counts, indices
-
-
 def _animation(folder, frames, seed=0):
-    rest, counts, indices = _read_obj(folder / "generic_neutral_mesh.obj")
-    sculpts = {p.stem: _read_obj(p)[0] for p in sorted(folder.glob("*.obj"))
+    rest, _, counts, indices = read_polygon_mesh(folder / "generic_neutral_mesh.obj")
+    sculpts = {p.stem: read_polygon_mesh(p)[0] for p in sorted(folder.glob("*.obj"))
                if p.stem != "generic_neutral_mesh"}
     rng = np.random.default_rng(seed)
     t = np.arange(frames)[:, None] / FPS
