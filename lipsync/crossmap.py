@@ -2,7 +2,7 @@
 
 For every training frame j the NNLS weights w_j over the key-shapes (Eq. 1) give control
 vertex targets ``c_neutral + sum_i w_ij (c_i - c_neutral)`` on the character's sculpts
-(:func:`lipsync.characters.control_targets`: NNLS weights need not sum to one, and the
+(:func:`lipsync.sculpts.control_targets`: NNLS weights need not sum to one, and the
 shortfall goes to the neutral sculpt). MeshIK (Sumner et al. 2005) then finds the mesh whose
 control vertices sit on those targets and that lies in the nonlinear span of the sculpts,
 and its blend weights: the MeshIK weights that the phoneme model learns from.
@@ -29,7 +29,7 @@ def build_meshik(sculpts_file):
     Parameters
     ----------
     sculpts_file : mapping
-        As returned by :func:`lipsync.characters.load_sculpts`.
+        As returned by :func:`lipsync.sculpts.load_sculpts`.
 
     Returns
     -------
@@ -53,7 +53,7 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
     ik : lipsync.meshik.MeshIK
         From :func:`build_meshik` (built once per character).
     sculpts_file : mapping
-        The character's sculpts (:func:`lipsync.characters.load_sculpts`).
+        The character's sculpts (:func:`lipsync.sculpts.load_sculpts`).
     nnls_weights : (T, K) float
         NNLS weights of the clip; rows of NaN mark invalid frames.
     tol, max_iter
@@ -65,7 +65,7 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
         ``weights`` (T, K), ``valid`` (T,) bool, ``iterations`` (T,) int,
         ``control_error`` (T,) float, ``nnls_change`` (T,) float; NaN where invalid.
     """
-    from lipsync.characters import control_targets
+    from lipsync.sculpts import control_targets
 
     W = np.asarray(nnls_weights, dtype=float)
     K = len(sculpts_file["sculpts"])

@@ -19,7 +19,7 @@ phones alone; the metrics compare it with the clip:
     Pearson correlation over time of the inner-lip opening (:func:`lipsync.landmarks.mouth_opening`)
     of the reconstructed face and of the tracked face.
 
-Reconstruction (the cross-mapping convention of :func:`lipsync.characters.control_targets`):
+Reconstruction (the cross-mapping convention of :func:`lipsync.sculpts.control_targets`):
 landmarks of a frame with weights w are ``L_n + Σ_k w_k (L_k − L_n)`` with ``L_k`` the
 key-shapes' canonical landmarks and ``n`` the neutral key-shape, i.e. the shortfall ``1 − Σw``
 of the (non-normalised) NNLS weights goes to the neutral face. Without a neutral index the

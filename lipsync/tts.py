@@ -20,13 +20,20 @@ Timing rules:
 - a modifier mnemonic (``;``, palatalisation) extends the previous phone;
 - a mnemonic standing for two ARPAbet phones (``aI@`` → ay er, ``@L`` → ah l) is split
   into equal halves; consecutive silences are merged;
-- a word lasts from its event to the end of its last phone.
+- the words are the text's words (:func:`text_words`, the rule of
+  :func:`lipsync.alignment.tokenize` with case kept), each from the start of its first
+  phone to the end of its last. A word event's ``text_position`` (1-based characters)
+  names the word that owns the phones after it. espeak-ng reads some word pairs as one
+  dictionary entry ("in the", "of the", "on the", "No one") and emits a single word event
+  for both; such a run is divided among its words in proportion to each word's phone
+  count when spoken alone (:func:`_split_run`), so every word gets an interval.
 
 espeak-ng keeps global state, so calls are serialised by a lock; the output is a
 deterministic function of (text, voice, rate).
 """
 
 import ctypes
+import re
 import threading
 from pathlib import Path
 from typing import NamedTuple
@@ -98,7 +105,8 @@ class Speech(NamedTuple):
     phones : list of (start_s, end_s, phone)
         Contiguous from 0 to the end of the audio; lipsync phone labels (lower-case ARPAbet, ``sil``).
     words : list of (start_s, end_s, word)
-        The words of the text as espeak read them.
+        Every word of the text (:func:`text_words`), in order, non-overlapping, each
+        covering its phones (positive length).
     """
 
     samples: np.ndarray
@@ -267,31 +275,52 @@ def speak(text, voice="en-us", rate=175, source=None):
         audio, events, sample_rate = engine.synth(text, voice, rate)
     except InputError as exc:
         raise InputError(str(exc), source) from None
-    phones, words = _timings(audio, events, sample_rate, text, source)
+    phones, words = _timings(audio, events, sample_rate, text, source,
+                             count_phones=lambda word: _phone_count(word, voice, rate))
     return Speech(audio.astype(np.float32) / 32768.0, sample_rate, phones, words)
 
 
-def _timings(audio, events, sr, text, source):
-    """Phone and word intervals (seconds) from the audio and the event list."""
+def _phone_count(word, voice, rate):
+    """Number of lipsync phones (pauses left out) espeak-ng speaks for ``word`` alone."""
+    _, events, _ = _engine().synth(word, voice, rate)
+    count = 0
+    for kind, _, mnemonic, _, _ in events:
+        if kind == _EVENT_PHONEME:
+            try:
+                count += sum(phone != "sil" for phone in espeak_to_arpabet(mnemonic))
+            except KeyError:
+                count += 1  # unmapped: speak() reports it if it occurs in the utterance
+    return count
+
+
+def _timings(audio, events, sr, text, source, count_phones):
+    """Phone and word intervals (seconds) from the audio and the event list.
+
+    ``count_phones(word) -> int`` is the number of lipsync phones of ``word`` spoken
+    alone; it divides a phone run that espeak-ng read as one word among the text words
+    it covers (see :func:`_split_run`).
+    """
     n = len(audio)
-    starts, labels, owner, spans = [0], [("sil",)], [-1], []
-    for kind, sample, mnemonic, text_position, length in events:
+    tokens = text_words(text)
+    starts, labels, owner = [0], [("sil",)], [-1]
+    word = -1  # the token the latest word event points at
+    for kind, sample, mnemonic, text_position, _ in events:
         if kind == _EVENT_WORD:
-            spans.append(text[max(text_position - 1, 0): max(text_position - 1, 0) + length])
+            word = max(word, _token_at(tokens, text_position - 1))
             continue
         try:
             parts = espeak_to_arpabet(mnemonic)
         except KeyError:
-            word = spans[-1] if spans else "?"
-            raise InputError(f"espeak-ng phoneme {mnemonic!r} (in {word!r}) has no ARPAbet mapping", source) from None
+            name = tokens[word][2] if word >= 0 else "?"
+            raise InputError(f"espeak-ng phoneme {mnemonic!r} (in {name!r}) has no ARPAbet mapping", source) from None
         if not parts:
             continue  # a modifier: the previous phone goes on
         labels.append(parts)
         starts.append(min(max(int(sample), 0), n))
-        owner.append(len(spans) - 1)
+        owner.append(word)
     starts = np.maximum.accumulate(np.asarray(starts + [n]))
     starts = _closure_starts(audio, starts, labels, sr)
-    phones, word_span = [], {}
+    phones, runs = [], {}
     for i, parts in enumerate(labels):
         a, b = starts[i], starts[i + 1]
         if b <= a:
@@ -303,10 +332,100 @@ def _timings(audio, events, sr, text, source):
                 continue
             phones.append((float(cuts[j]), float(cuts[j + 1]), phone))
             if phone != "sil" and owner[i] >= 0:
-                first, _ = word_span.get(owner[i], (phones[-1][0], None))
-                word_span[owner[i]] = (first, phones[-1][1])
-    words = [(s, e, spans[w]) for w, (s, e) in sorted(word_span.items()) if spans[w].strip()]
-    return phones, words
+                runs.setdefault(owner[i], []).append(phones[-1][:2])
+    return phones, _word_intervals(tokens, runs, count_phones)
+
+
+def text_words(text):
+    """The words of ``text`` with their character spans.
+
+    The rule is :func:`lipsync.alignment.tokenize`'s without the lower-casing: runs of
+    word characters, apostrophes and hyphens, stripped of leading and trailing
+    apostrophes, hyphens and underscores (``"It's a well-known fact."`` -> ``It's``,
+    ``a``, ``well-known``, ``fact``).
+
+    Returns
+    -------
+    list of (start, end, word)
+        ``text[start:end] == word``; character offsets, in text order.
+    """
+    words = []
+    for match in re.finditer(r"[\w'\-]+", text):
+        start, end = match.span()
+        while start < end and text[start] in "'-_":
+            start += 1
+        while end > start and text[end - 1] in "'-_":
+            end -= 1
+        if start < end:
+            words.append((start, end, text[start:end]))
+    return words
+
+
+def _token_at(tokens, char):
+    """Index of the token holding character ``char`` (else the next one, else the last)."""
+    for k, (start, end, _) in enumerate(tokens):
+        if char < end:
+            return k
+    return len(tokens) - 1
+
+
+def _word_intervals(tokens, runs, count_phones):
+    """One ``(start_s, end_s, word)`` per token from the phone runs of the word events.
+
+    ``runs`` maps a token index to the ``(start_s, end_s)`` of the phones spoken after a
+    word event that points at it. A token without a run of its own (espeak-ng read it
+    together with the one before, e.g. "in the", "No one") shares the run of the nearest
+    earlier token that has one (the first tokens, if they have none, the first run).
+    """
+    if not runs:
+        return []
+    heads = sorted(runs)
+    groups = {h: [] for h in heads}
+    for k in range(len(tokens)):
+        earlier = [h for h in heads if h <= k]
+        groups[earlier[-1] if earlier else heads[0]].append(k)
+    words = []
+    for head in heads:
+        members = groups[head]
+        if len(members) == 1:
+            spans = [(runs[head][0][0], runs[head][-1][1])]
+        else:
+            spans = _split_run(runs[head], [max(int(count_phones(tokens[k][2])), 1) for k in members])
+        words.extend((s, e, tokens[k][2]) for k, (s, e) in zip(members, spans))
+    return words
+
+
+def _split_run(run, counts):
+    """Divide a run of phones among consecutive words, in proportion to their phone counts.
+
+    Parameters
+    ----------
+    run : list of (start_s, end_s)
+        The run's phones in time order.
+    counts : list of int
+        Each word's phone count when spoken alone (at least 1).
+
+    Returns
+    -------
+    list of (start_s, end_s)
+        One interval per word, in order, non-overlapping, together covering the run.
+        Word ``i`` ends after ``round(P * (n_1 + ... + n_i) / N)`` phones of the ``P``
+        in the run (``N`` the sum of the counts; exact when espeak-ng did not change the
+        words' phones by reading them together), each word keeping at least one phone.
+        A run with fewer phones than words is cut in time instead, at the same
+        fractions of its phone sequence, so that every word has a positive length.
+    """
+    P, k = len(run), len(counts)
+    share = P * np.cumsum(counts)[:-1] / np.sum(counts)
+    if P >= k:
+        cut = np.rint(share).astype(int)
+        for i in range(k - 1):  # each word keeps at least one phone
+            cut[i] = min(max(cut[i], (cut[i - 1] if i else 0) + 1), P - (k - 1 - i))
+        first, last = [0, *cut], [*cut, P]
+        return [(run[a][0], run[b - 1][1]) for a, b in zip(first, last)]
+    edges = np.array([s for s, _ in run] + [run[-1][1]])
+    times = np.interp(np.concatenate([[0.0], share, [P]]), np.arange(P + 1), edges)
+    return [(float(times[i]), float(times[i + 1])) for i in range(k)]
 
 
 def _closure_starts(audio, starts, labels, sr):

@@ -23,7 +23,7 @@ JSON (:func:`write_weights_json`), one frame per entry, keyed by name::
 ``names`` repeats the key order, since not every JSON reader keeps object key order.
 
 ARKit weights (:func:`arkit_weights`). A character drafted with ``drafting: {method: arkit}``
-(:mod:`lipsync.characters`) has, for every key-shape k, the ARKit blendshape weights a_k (B,)
+(:mod:`lipsync.drafting`) has, for every key-shape k, the ARKit blendshape weights a_k (B,)
 its draft was made from: draft_k = rest + Σ_b a_kb (shape_b − rest). Blending the drafts
 linearly with the synthesized weights w_t, relative to the neutral key-shape n,
 

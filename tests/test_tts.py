@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
+from lipsync.alignment import tokenize
 from lipsync.arpabet import PHONES
+from lipsync.demo.sentences import NOVEL, TRAINING
 from lipsync.errors import InputError
-from lipsync.tts import ESPEAK_TO_ARPABET, espeak_to_arpabet, phoneme_events, speak
+from lipsync.tts import ESPEAK_TO_ARPABET, _split_run, espeak_to_arpabet, phoneme_events, speak, text_words
 
 PANGRAMS = [
     "The quick brown fox jumps over the lazy dog.",
@@ -52,6 +54,64 @@ def test_speak_output_and_timings():
     assert [w for _, _, w in words] == text.rstrip(".").split()
     for (ws, we, _), (ns, _, _) in zip(words, words[1:]):
         assert ws < we <= ns + 1e-9
+
+
+def test_word_espeak_merges_into_the_previous_one_keeps_its_interval():
+    # espeak-ng reads "in the" as one dictionary entry: one word event for two words
+    text = "A boy enjoyed the noisy toys in the shop"
+    _, _, phones, words = speak(text)
+    assert [w for _, _, w in words] == text.split()
+    (in_start, in_end, _), (the_start, the_end, _) = words[6], words[7]
+    inside = [(s, e, p) for s, e, p in phones if in_start - 1e-9 <= s and e <= the_end + 1e-9]
+    assert [p for _, _, p in inside] == ["ih", "n", "dh", "ah"]
+    assert in_start == inside[0][0] and in_end == inside[1][1]
+    assert the_start == inside[2][0] and the_end == inside[3][1]
+
+
+def test_merged_leading_word():
+    # "No one" is one espeak-ng entry as well; n ow | w ah n
+    _, _, phones, words = speak("No one knew")
+    assert [w for _, _, w in words] == ["No", "one", "knew"]
+    labels = [[p for s, e, p in phones if ws - 1e-9 <= s and e <= we + 1e-9] for ws, we, _ in words]
+    assert labels == [["n", "ow"], ["w", "ah", "n"], ["n", "uw"]]
+
+
+@pytest.mark.parametrize("text", TRAINING + NOVEL + (
+    "It's a well-known fact, isn't it?",  # espeak's word events name "It", "well", "isn"
+    "In 1995 I paid $3.50 for 2 apples.",  # several word events inside one number
+))
+def test_words_tier_is_the_texts_words(text):
+    samples, sr, phones, words = speak(text)
+    assert [w.lower() for _, _, w in words] == tokenize(text)
+    duration = samples.size / sr
+    for start, end, _ in words:
+        assert 0.0 <= start < end <= duration
+        spoken = [p for s, e, p in phones if start - 1e-9 <= s and e <= end + 1e-9]
+        assert spoken and "sil" not in spoken  # each word covers phones of its own
+    for (_, end, _), (start, _, _) in zip(words, words[1:]):
+        assert end <= start
+
+
+def test_text_words_follow_tokenize():
+    texts = PANGRAMS + list(TRAINING) + ["It's a well-known fact, isn't it?", "'Quoted' -dash- F2_ now!"]
+    for text in texts:
+        spans = text_words(text)
+        assert [w.lower() for _, _, w in spans] == tokenize(text)
+        assert all(text[a:b] == w for a, b, w in spans)
+
+
+def test_split_run_in_proportion_to_phone_counts():
+    run = [(0.0, 0.1), (0.1, 0.2), (0.25, 0.3), (0.3, 0.5)]
+    assert _split_run(run, [2, 2]) == [(0.0, 0.2), (0.25, 0.5)]
+    # counts that do not add up to the run (espeak changed a word): rounded share, 3:2 of 4
+    assert _split_run(run, [3, 2]) == [(0.0, 0.2), (0.25, 0.5)]
+    # every word keeps at least one phone
+    assert _split_run(run, [10, 1, 1]) == [(0.0, 0.2), (0.25, 0.3), (0.3, 0.5)]
+
+
+def test_split_run_with_fewer_phones_than_words_cuts_in_time():
+    spans = _split_run([(1.0, 1.3)], [1, 2])
+    np.testing.assert_allclose(spans, [(1.0, 1.1), (1.1, 1.3)])
 
 
 def test_speak_is_deterministic():

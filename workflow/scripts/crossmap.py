@@ -5,7 +5,7 @@ import time
 
 from lipsync.atomic import write_text
 from lipsync.blendfit import load_weights
-from lipsync.characters import load_sculpts
+from lipsync.sculpts import load_sculpts
 from lipsync.crossmap import build_meshik, crossmap_summary, crossmap_weights, mouth_width, save_crossmap
 from lipsync.runlog import logged
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from lipsync.alignment import read_textgrid
 from lipsync.atomic import write_text
-from lipsync.characters import load_sculpts
+from lipsync.sculpts import load_sculpts
 from lipsync.crossmap import build_meshik, clip_fps, fill_invalid, load_crossmap
 from lipsync.evaluation import EvalClip, character_lip_error, evaluate_clips, evaluation_markdown, held_out
 from lipsync.keyshapes import load_keyshapes

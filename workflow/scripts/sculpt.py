@@ -1,10 +1,11 @@
 """Rule sculpt: key-shapes + character -> sculpts NPZ, sculpt sheet, sculpt request folder."""
 
-from lipsync.characters import (
-    character_sculpts, draft_sculpts, load_character, save_sculpts, sculpt_sheet, write_sculpt_request,
-)
+from lipsync.characters import load_character
+from lipsync.drafting import character_sculpts, draft_sculpts
 from lipsync.keyshapes import load_keyshapes
 from lipsync.runlog import logged
+from lipsync.sculpt_request import sculpt_sheet, write_sculpt_request
+from lipsync.sculpts import save_sculpts
 
 with logged(snakemake.log[0]) as log:
     keyshapes = load_keyshapes(snakemake.input.keyshapes)
