@@ -9,6 +9,8 @@ PY := $(VENV)/bin/python
 UV_VERSION := 0.13.14
 # Debian packages the wheels need at run time (EGL for headless rendering).
 DEBIAN_PACKAGES := libgl1 libegl1 libegl-mesa0 libgl1-mesa-dri
+# Only the tests need a browser: the report page is rendered in headless Chromium.
+TEST_DEBIAN_PACKAGES := chromium
 STAMP := $(VENV)/.installed
 
 .PHONY: env run test bench clean
@@ -19,13 +21,14 @@ $(STAMP): pyproject.toml uv.lock scripts/setup-system.sh
 	bash scripts/setup-system.sh $(DEBIAN_PACKAGES)
 	@python3 -m uv --version 2>/dev/null | grep -q "$(UV_VERSION)" || \
 		python3 -m pip install --quiet "uv==$(UV_VERSION)"
-	python3 -m uv sync --frozen --extra test
+	python3 -m uv sync --frozen --extra test --compile-bytecode
 	touch $@
 
 run: env
 	$(VENV)/bin/snakemake --profile profiles/default
 
 test: env
+	bash scripts/setup-system.sh $(TEST_DEBIAN_PACKAGES)
 	$(VENV)/bin/pytest -q
 
 bench: env

@@ -30,26 +30,21 @@ include: "workflow/rules/sculpt.smk"
 include: "workflow/rules/crossmap.smk"
 include: "workflow/rules/phoneme_model.smk"
 include: "workflow/rules/utterances.smk"
-include: "workflow/rules/export_usd.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
 
 def final_outputs():
+    # the report depends on every USD file and preview; the weight exports are asked for here
     outputs = [
         rules.report.output[0],
         rules.keyshapes.output.metrics,
         *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
-        *expand(f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}", character=CHARACTERS, utt=UTTERANCES),
     ]
     if config["export"]["weights_csv"]:
-        outputs += expand(f"{RESULTS}/weights_export/{{character}}/{{utt}}.csv", character=CHARACTERS, utt=UTTERANCES)
+        outputs += [weights_csv_path(c, u) for c in CHARACTERS for u in UTTERANCES]
     if config["export"]["arkit_weights"]:
-        outputs += expand(
-            f"{RESULTS}/weights_export/{{character}}/{{utt}}.arkit.csv", character=ARKIT_CHARACTERS, utt=UTTERANCES
-        )
-    if config["preview"]["enabled"]:
-        outputs += expand(f"{RESULTS}/preview/{{character}}/{{utt}}.mp4", character=CHARACTERS, utt=UTTERANCES)
+        outputs += [arkit_csv_path(c, u) for c in ARKIT_CHARACTERS for u in UTTERANCES]
     return outputs
 
 

@@ -29,7 +29,13 @@ CHARACTER = "actor"
 N_SENTENCES = 3
 GRID_CLIP = "bbaf2n"
 #: The rules with ``cache: True`` (the between-workflow output cache).
-CACHED_RULES = ("extract_frames", "keyshapes", "crossmap", "phoneme_model")
+CACHED_RULES = ("extract_frames", "align_phonemes", "keyshapes", "crossmap", "phoneme_model", "choose_lambda",
+                "evaluate")
+#: Rules defined once per batch of utterances (``<kind>_<batch>[__<character>]``).
+BATCH_RULES = ("align_utterances", "animate", "preview")
+#: Utterances per batch in the fixture's config: its two utterances share one batch, and an
+#: utterance appended as ``line_extra`` starts a batch of its own (lipsync.batches).
+BATCH_SIZE = 2
 
 
 @dataclass
@@ -91,11 +97,20 @@ def run_pipeline(src, workdir, *args, config_file=None, check=True, cache_dir=No
 _STATS_ROW = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s+(\d+)\s*$")
 
 
-def job_counts(output, skip=("all",)):
+def rule_kind(name):
+    """The rule a job belongs to, with the batch and character of batch rules left out."""
+    for kind in BATCH_RULES:
+        if name.startswith(kind + "_"):
+            return kind
+    return name
+
+
+def job_counts(output, skip=("all",), by_kind=True):
     """Rule name -> number of jobs, from the "Job stats" table Snakemake prints.
 
-    Rules in ``skip`` (the target rule ``all``, which does no work) are left out. Returns an
-    empty dict when there is no table (nothing to be done).
+    Rules in ``skip`` (the target rule ``all``, which does no work) are left out. With
+    ``by_kind``, the per-batch rules are counted under their kind (:func:`rule_kind`).
+    Returns an empty dict when there is no table (nothing to be done).
     """
     counts = {}
     lines = output.splitlines()
@@ -111,7 +126,8 @@ def job_counts(output, skip=("all",)):
             continue
         match = _STATS_ROW.match(line)
         if match and match.group(1) not in ("total", *skip):
-            counts[match.group(1)] = int(match.group(2))
+            name = rule_kind(match.group(1)) if by_kind else match.group(1)
+            counts[name] = counts.get(name, 0) + int(match.group(2))
         elif line.strip().startswith("total"):
             break
     return counts
@@ -161,7 +177,7 @@ def pipeline_run(grid_dir, tmp_path_factory):
 
     Stage 1 builds the sculpt request folder; its first draft is copied as the artist's
     "refined" sculpt of key-shape 0 into the character YAML, and stage 2 runs everything
-    (plus one ``crossmap_table``). Each test module that imports the fixture gets its own
+    (plus ``crossmap_table``). Each test module that imports the fixture gets its own
     copy of it, so the run is kept here and made once per session.
     """
     if "run" not in _RUNS:
@@ -195,7 +211,7 @@ def _make_run(grid_dir, tmp_path_factory):
     config.write_text(
         f"demo: {{sentences: {N_SENTENCES}}}\n"
         f"characters: ['{character_yaml}']\n"
-        f"utterances: {{sheet: '{sheet}'}}\n"
+        f"utterances: {{sheet: '{sheet}', batch_size: {BATCH_SIZE}}}\n"
         "evaluation: {hold_out_every: 3}\n"
         "preview: {enabled: true, width: 128, height: 128}\n"
     )
@@ -206,7 +222,7 @@ def _make_run(grid_dir, tmp_path_factory):
     refined.parent.mkdir()
     shutil.copy(work / "results" / "characters" / CHARACTER / "sculpt_request" / "keyshape_00.obj", refined)
     write_character(character_yaml, {0: "refined/keyshape_00.obj"})
-    stage2 = run_pipeline(src, work, "all", f"results/crossmap/{CHARACTER}/{clips[0]}.tsv",
+    stage2 = run_pipeline(src, work, "all", *(f"results/crossmap/{CHARACTER}/{clip}.tsv" for clip in clips),
                           config_file=config, cache_dir=cache)
     seconds = time.perf_counter() - start
     (root / "run.json").write_text(json.dumps({"seconds": seconds}))

@@ -28,7 +28,7 @@ def two_clip_run(grid_dir, tmp_path_factory):
 def test_dry_run_lists_the_jobs(two_clip_run):
     work, clips, config = two_clip_run
     proc = run_snakemake(work, "-n", config_file=config)
-    for rule in ("keyshapes", "crossmap", "export_usd", "report"):
+    for rule in ("keyshapes", "crossmap", "animate_novel_01__performer", "report"):
         assert rule in proc.stdout
 
 

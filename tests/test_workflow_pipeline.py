@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pipeline_fixture import CHARACTER, job_counts, pipeline_run  # noqa: F401
+from pipeline_fixture import CHARACTER, job_counts, pipeline_run, rule_kind  # noqa: F401
 
 FPS = 30.0  # synthesis.fps default
 DEMO_FPS = 25.0
@@ -43,11 +43,24 @@ def _png_ok(path):
 
 def test_run_went_through_every_rule(pipeline_run):
     print(f"\nfull pipeline run: {pipeline_run.seconds:.0f} s")
-    ran = {line.split()[-1].rstrip(":") for line in pipeline_run.stdout.splitlines()
+    ran = {rule_kind(line.split()[-1].rstrip(":")) for line in pipeline_run.stdout.splitlines()
            if re.match(r"^(local)?rule \w+:$", line.strip())}
     assert ran >= {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights", "sculpt",
-                   "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "align_utterance",
-                   "synthesize", "export_usd", "export_weights", "preview", "evaluate", "report"}
+                   "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "align_utterances",
+                   "animate", "preview", "evaluate", "report"}
+
+
+def test_utterances_ran_as_one_batch(pipeline_run):
+    # the fixture's two utterances share a batch: one job per batch rule, one log each
+    ran = [line.strip().split()[-1].rstrip(":") for line in pipeline_run.stdout.splitlines()
+           if re.match(r"^(local)?rule \w+:$", line.strip())]
+    batch_jobs = sorted(rule for rule in ran if rule_kind(rule) != rule)
+    batch = "line_text"
+    assert batch_jobs == sorted([f"align_utterances_{batch}", f"animate_{batch}__{CHARACTER}",
+                                 f"preview_{batch}__{CHARACTER}"]), batch_jobs
+    logs = pipeline_run.results / "logs"
+    text = (logs / "animate" / CHARACTER / f"{batch}.log").read_text()
+    assert all(utt in text for utt in pipeline_run.utterances), text
 
 
 def test_demo_corpus(pipeline_run):
@@ -121,10 +134,6 @@ def _is_subsequence(part, whole):
     return all(any(w == x for x in it) for w in part)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the demo's espeak-ng word timings (lipsync.tts._timings) drop a word that espeak-ng merges "
-    "into the previous one: demo_03 'a boy enjoyed the noisy toys in the shop' has no second "
-    "'the' (its phones dh ah sit inside the word 'in')"))
 def test_align_phonemes_keeps_every_word(pipeline_run):
     from lipsync.alignment import read_textgrid, tokenize
     from lipsync.demo.sentences import TRAINING
@@ -164,7 +173,7 @@ def test_fit_weights(pipeline_run):
 
 
 def test_sculpt(pipeline_run):
-    from lipsync.characters import load_sculpts
+    from lipsync.sculpts import load_sculpts
 
     K = _keyshapes(pipeline_run).n_keyshapes_
     folder = pipeline_run.results / "characters" / CHARACTER
@@ -242,7 +251,7 @@ def test_choose_lambda(pipeline_run):
     assert np.all(np.isfinite(doc["rmse"]))
 
 
-def test_align_utterance(pipeline_run):
+def test_align_utterances(pipeline_run):
     import soundfile as sf
 
     from lipsync.alignment import read_textgrid
@@ -263,7 +272,7 @@ def _trajectory(run, utt):
         return {k: npz[k] for k in npz.files}
 
 
-def test_synthesize(pipeline_run):
+def test_animate_trajectories(pipeline_run):
     from lipsync.alignment import read_textgrid
 
     K = _keyshapes(pipeline_run).n_keyshapes_
@@ -279,7 +288,7 @@ def test_synthesize(pipeline_run):
         assert np.isfinite(W).all()
 
 
-def test_export_usd(pipeline_run):
+def test_animate_usd(pipeline_run):
     from lipsync.usd_export import check_usd, read_metadata, read_points
 
     for utt in pipeline_run.utterances:
@@ -295,7 +304,7 @@ def test_export_usd(pipeline_run):
         assert meta["audio"] is not None and (usd.parent / meta["audio"]).is_file()
 
 
-def test_export_weights(pipeline_run):
+def test_animate_weight_exports(pipeline_run):
     from lipsync.weights_export import read_weights_csv, read_weights_json
 
     for utt in pipeline_run.utterances:

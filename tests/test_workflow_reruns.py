@@ -15,11 +15,10 @@ from pathlib import Path
 import pytest
 
 from pipeline_fixture import (  # noqa: F401
-    CHARACTER, REPO, job_counts, pipeline_run, planned_jobs, run_pipeline,
+    BATCH_RULES, BATCH_SIZE, CHARACTER, REPO, job_counts, pipeline_run, planned_jobs, run_pipeline,
 )
 
 TRAINING_RULES = {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights"}
-PER_UTTERANCE = {"align_utterance", "synthesize", "export_usd", "export_weights", "preview"}
 
 
 @contextmanager
@@ -71,10 +70,9 @@ def test_touching_every_input_reruns_nothing(pipeline_run):
 def test_synthesis_parameter_reruns_synthesis_onwards_only(pipeline_run, tmp_path):
     config = _config_with(pipeline_run, tmp_path, synthesis={"lambda": 0.05})
     counts, out = _dry(pipeline_run, config_file=config)
-    n_utt = len(pipeline_run.utterances)
-    # choose_lambda holds lambda; evaluate uses the synthesis settings for its baselines
-    assert counts == {"choose_lambda": 1, "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt,
-                      "preview": n_utt, "evaluate": 1, "report": 1}, out[-3000:]
+    # choose_lambda holds lambda; evaluate uses the synthesis settings for its baselines;
+    # the fixture's utterances are one batch
+    assert counts == {"choose_lambda": 1, "animate": 1, "preview": 1, "evaluate": 1, "report": 1}, out[-3000:]
 
 
 def test_editing_a_sculpt_reruns_crossmapping_onwards(pipeline_run):
@@ -86,10 +84,8 @@ def test_editing_a_sculpt_reruns_crossmapping_onwards(pipeline_run):
         lines[k] = f"v {x + 0.05:.6f} {y:.6f} {z:.6f}\n"
         obj.write_text("".join(lines))
         counts, out = _dry(pipeline_run)
-    n_utt = len(pipeline_run.utterances)
     assert counts == {"sculpt": 1, "crossmap": 1, "phoneme_model": 1, "choose_lambda": 1, "evaluate": 1,
-                      "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt, "preview": n_utt,
-                      "report": 1}, out[-3000:]
+                      "animate": 1, "preview": 1, "report": 1}, out[-3000:]
 
 
 def test_snapshot_package_comes_first_on_the_path(pipeline_run):
@@ -108,26 +104,23 @@ def test_editing_meshik_reruns_the_rules_that_use_it(pipeline_run):
     with restored(meshik):
         meshik.write_text(meshik.read_text() + "\n# an edit\n")
         counts, out = _dry(pipeline_run)
-    n_utt = len(pipeline_run.utterances)
-    # crossmap and export_usd hash meshik; the rest follow crossmap's new output
+    # crossmap, evaluate and animate hash meshik; the rest follow crossmap's new output
     assert counts == {"crossmap": 1, "phoneme_model": 1, "choose_lambda": 1, "evaluate": 1,
-                      "synthesize": n_utt, "export_usd": n_utt, "export_weights": n_utt, "preview": n_utt,
-                      "report": 1}, out[-3000:]
-    assert not (set(counts) & (TRAINING_RULES | {"sculpt", "align_utterance"}))
+                      "animate": 1, "preview": 1, "report": 1}, out[-3000:]
+    assert not (set(counts) & (TRAINING_RULES | {"sculpt", "align_utterances"}))
 
 
 def test_adding_an_utterance_runs_jobs_for_it_only(pipeline_run, tmp_path):
     sheet = tmp_path / "utterances.tsv"
     sheet.write_text(pipeline_run.utterance_sheet.read_text() + "line_extra\tWe will meet at the beach in June\t\t\n")
-    config = _config_with(pipeline_run, tmp_path, utterances={"sheet": str(sheet)})
+    config = _config_with(pipeline_run, tmp_path, utterances={"sheet": str(sheet), "batch_size": BATCH_SIZE})
     proc = pipeline_run.snakemake("-n", config_file=config)
     counts = job_counts(proc.stdout)
-    assert counts == {rule: 1 for rule in PER_UTTERANCE | {"report"}}, proc.stdout[-3000:]
-    jobs = [job for job in planned_jobs(proc.stdout) if job[0] != "all"]
-    assert sorted(rule for rule, _ in jobs) == sorted(counts)
-    for rule, wildcards in jobs:
-        if rule in PER_UTTERANCE:
-            assert "utt=line_extra" in wildcards, (rule, wildcards)
+    assert counts == {rule: 1 for rule in (*BATCH_RULES, "report")}, proc.stdout[-3000:]
+    # line_extra starts a batch of its own (see pipeline_fixture.BATCH_SIZE): only that batch runs
+    jobs = [rule for rule, _ in planned_jobs(proc.stdout) if rule not in ("all", "report")]
+    assert sorted(jobs) == sorted(["align_utterances_line_extra", f"animate_line_extra__{CHARACTER}",
+                                   f"preview_line_extra__{CHARACTER}"]), jobs
 
 
 def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run, tmp_path):
@@ -139,7 +132,10 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
         "keyshapes": ["keyshapes/keyshapes.npz", "keyshapes/keyshapes.contact_sheet.png",
                       "keyshapes/keyshapes.metrics.json"],
         "crossmap": [f"crossmap/{CHARACTER}/crossmap.npz", f"crossmap/{CHARACTER}/crossmap.metrics.json"],
+        "align_phonemes": [f"alignment/{c}.{ext}" for c in run.clips for ext in ("TextGrid", "labels.tsv")],
         "phoneme_model": [f"model/{CHARACTER}/phonemes.json", f"model/{CHARACTER}/phonemes.png"],
+        "choose_lambda": [f"model/{CHARACTER}/smoothing.json"],
+        "evaluate": [f"evaluation/{CHARACTER}/evaluation.json", f"evaluation/{CHARACTER}/evaluation.md"],
     }
     targets = [f"results/{rel}" for files in cached.values() for rel in files]
     proc = run_pipeline(run.src, work, *targets, config_file=run.config, cache_dir=run.cache)
@@ -150,8 +146,10 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
             assert (work / "results" / rel).read_bytes() == (run.results / rel).read_bytes(), rel
     # retrieved, not recomputed: the cached jobs' logs stay empty (Snakemake only creates them)
     logs = work / "results" / "logs"
-    for log in [*(logs / "extract_frames").glob("*.log"), logs / "keyshapes.log",
-                logs / "crossmap" / f"{CHARACTER}.log", logs / "phoneme_model" / f"{CHARACTER}.log"]:
+    for log in [*(logs / "extract_frames").glob("*.log"), *(logs / "align_phonemes").glob("*.log"),
+                logs / "keyshapes.log", logs / "crossmap" / f"{CHARACTER}.log",
+                logs / "phoneme_model" / f"{CHARACTER}.log", logs / "choose_lambda" / f"{CHARACTER}.log",
+                logs / "evaluate" / f"{CHARACTER}.log"]:
         assert not log.exists() or log.stat().st_size == 0, log
     assert (logs / "sculpt" / f"{CHARACTER}.log").stat().st_size > 0  # a job that did run logs
     assert "Moving output file" not in proc.stdout  # nothing new stored
@@ -161,16 +159,24 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
 
 
 def _rules_and_scripts():
-    """rule name -> (script file, RULE_MODULES key its code param hashes), from the .smk files."""
+    """rule name -> (script file, RULE_MODULES key its code param hashes), from the .smk files.
+
+    Rules defined per batch (``rule:`` with ``name: f"<kind>_{...}"``) are listed by kind.
+    """
     rules = {}
     for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
-        for block in re.split(r"^rule ", smk.read_text(), flags=re.M)[1:]:
-            name = block.split(":", 1)[0].strip()
+        for block in re.split(r"^\s*rule\b", smk.read_text(), flags=re.M)[1:]:
+            header = block.split(":", 1)[0].strip()
+            name = header or re.search(r'name:\s*\n\s*f"([a-z_]+?)_\{', block).group(1)
             script = re.search(r'script:\s*\n\s*"([^"]+)"', block)
             code = re.search(r'code=code_hash\("(\w+)"\)', block)
             if script:
                 rules[name] = ((smk.parent / script.group(1)).resolve(), code.group(1) if code else None)
     return rules
+
+
+def test_rule_listing_sees_the_batch_rules():
+    assert {"align_utterances", "animate", "preview", "crossmap", "report"} <= set(_rules_and_scripts())
 
 
 def _rule_modules():

@@ -7,7 +7,7 @@ import sys
 
 from lipsync.bench import write_result
 
-BENCHMARKS = ("frontend", "alignment", "keyshapes", "meshik", "crossmap", "synthesis", "usd", "quality")
+BENCHMARKS = ("frontend", "alignment", "keyshapes", "meshik", "crossmap", "synthesis", "usd", "quality", "batch")
 
 
 def run(name, argv):

@@ -1,5 +1,6 @@
 # SLURM cluster runs: `snakemake --profile profiles/slurm` (needs snakemake-executor-plugin-slurm,
-# installed with the project). Resources per rule; adjust partition/account to your site, e.g.
+# installed with the project). Resources per rule (the per-batch utterance rules set
+# theirs in workflow/rules/utterances.smk); adjust partition/account to your site, e.g.
 #   default-resources: [slurm_partition=short, slurm_account=myproject]
 executor: slurm
 jobs: 100
@@ -24,10 +25,6 @@ set-resources:
   crossmap:
     mem_mb: 8000
     runtime: 120
-  export_usd:
-    mem_mb: 4000
-  preview:
-    mem_mb: 3000
 set-threads:
   keyshapes: 4
   crossmap: 4

@@ -16,7 +16,10 @@ rule align_phonemes:
     output:
         textgrid=f"{RESULTS}/alignment/{{clip}}.TextGrid",
         labels=f"{RESULTS}/alignment/{{clip}}.labels.tsv",
+    cache: True
     params:
+        # Snakemake's cache hash leaves wildcards out (see extract_frames)
+        clip="{clip}",
         code=code_hash("align_phonemes"),
         transcript=lambda wc: TRAINING[wc.clip].transcript,
     log:

@@ -15,17 +15,20 @@ RULE_MODULES = {
     "align_phonemes": ("alignment", "arpabet", "audio", "atomic"),
     "keyshapes": ("keyshapes", "features", "blendfit", "contact_sheet", "landmarks", "atomic"),
     "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "atomic"),
-    "sculpt": ("characters", "meshes", "render", "landmarks", "keyshapes", "features", "data", "atomic"),
-    "crossmap": ("crossmap", "characters", "meshik", "deformation", "meshes", "blendfit", "atomic"),
-    "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
-    "align_utterance": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
-    "synthesize": ("synthesis", "phonemes", "alignment", "arpabet", "atomic"),
-    "export_usd": (
-        "usd_export", "meshik", "deformation", "weights_export", "crossmap", "characters", "meshes", "atomic",
+    "sculpt": (
+        "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
+        "landmarks", "keyshapes", "features", "data", "atomic",
     ),
-    "preview": ("render", "preview", "usd_export", "characters", "meshes", "atomic"),
+    "crossmap": ("crossmap", "sculpts", "meshik", "deformation", "meshes", "blendfit", "atomic"),
+    "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
+    "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
+    "animate": (
+        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "deformation",
+        "weights_export", "crossmap", "sculpts", "meshes", "atomic",
+    ),
+    "preview": ("render", "preview", "usd_export", "sculpts", "meshes", "atomic"),
     "evaluate": (
-        "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "characters",
+        "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
         "keyshapes", "features", "meshik", "deformation", "meshes", "atomic",
     ),
     "report": ("report", "alignment", "arpabet", "atomic"),
@@ -97,6 +100,7 @@ wildcard_constraints:
 
 
 # ---------------------------------------------------------------- utterances
+from lipsync.batches import batch_items, batch_name
 from lipsync.sheets import Utterance, read_utterance_sheet
 
 
@@ -111,6 +115,7 @@ def _utterances():
 
 
 UTTERANCES = _utterances()
+UTTERANCE_BATCHES = batch_items(list(UTTERANCES), config["utterances"]["batch_size"])
 
 
 wildcard_constraints:

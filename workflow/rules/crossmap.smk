@@ -21,14 +21,15 @@ rule crossmap:
 
 
 rule crossmap_table:
-    """Per clip and character: the cross-mapped weights as a TSV, for people and other tools."""
+    """Per character: the cross-mapped weights as one TSV per clip, for people and other tools."""
     input:
         rules.crossmap.output.weights,
     output:
-        f"{RESULTS}/crossmap/{{character}}/{{clip}}.tsv",
+        expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
     params:
         code=code_hash("crossmap"),
+        clips=CLIPS,
     log:
-        f"{RESULTS}/logs/crossmap_table/{{character}}/{{clip}}.log",
+        f"{RESULTS}/logs/crossmap_table/{{character}}.log",
     script:
         "../scripts/crossmap_table.py"

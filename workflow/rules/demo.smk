@@ -3,15 +3,29 @@
 
 DEMO_DIR = f"{RESULTS}/demo"
 
+#: (folder, extension) of the files the corpus writes per clip
+_DEMO_PER_CLIP = {"video": ".mp4", "alignments": ".TextGrid", "transcripts": ".txt", "truth": ".npz"}
+
+
+def _demo_outputs():
+    """Every file of the corpus, each named: the between-workflow cache stores rules with
+    several outputs only when each is named (or all are one multiext)."""
+    outputs = {
+        f"{folder}_{clip}": f"{DEMO_DIR}/{folder}/{clip}{ext}"
+        for folder, ext in _DEMO_PER_CLIP.items()
+        for clip in DEMO_CLIPS
+    }
+    outputs.update(
+        train=f"{DEMO_DIR}/train.tsv", utterances=f"{DEMO_DIR}/utterances.tsv", manifest=f"{DEMO_DIR}/MANIFEST.sha256"
+    )
+    return outputs
+
 
 rule demo_corpus:
     """The demo training videos, transcripts, true articulation and novel lines."""
     output:
-        videos=expand(f"{DEMO_DIR}/video/{{clip}}.mp4", clip=DEMO_CLIPS),
-        alignments=expand(f"{DEMO_DIR}/alignments/{{clip}}.TextGrid", clip=DEMO_CLIPS),
-        train=f"{DEMO_DIR}/train.tsv",
-        utterances=f"{DEMO_DIR}/utterances.tsv",
-        manifest=f"{DEMO_DIR}/MANIFEST.sha256",
+        **_demo_outputs(),
+    cache: True
     params:
         n_sentences=config["demo"]["sentences"],
         code=code_hash("demo"),

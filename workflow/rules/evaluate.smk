@@ -9,7 +9,11 @@ rule evaluate:
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
     output:
         multiext(f"{RESULTS}/evaluation/{{character}}/evaluation", json=".json", markdown=".md"),
+    cache: True
     params:
+        # Snakemake's cache hash leaves wildcards out: without this, characters whose inputs
+        # come from one upstream job would share one cache entry
+        character="{character}",
         code=code_hash("evaluate"),
         clips=CLIPS,
         synthesis=settings("synthesis"),

@@ -19,15 +19,17 @@ rule keyshapes:
 
 
 rule fit_weights:
-    """Per clip: NNLS blend weights of every frame over the key-shapes (Eq. 1)."""
+    """Training set: NNLS blend weights of every frame over the key-shapes (Eq. 1), one TSV
+    per clip. One job for all clips: the fit is ~0.1 ms a frame, far less than a job's start."""
     input:
-        frames=f"{RESULTS}/frames/{{clip}}.npz",
+        frames=expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
         keyshapes=rules.keyshapes.output.keyshapes,
     output:
-        weights=f"{RESULTS}/weights/{{clip}}.tsv",
+        weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),
     params:
         code=code_hash("fit_weights"),
+        clips=CLIPS,
     log:
-        f"{RESULTS}/logs/fit_weights/{{clip}}.log",
+        f"{RESULTS}/logs/fit_weights.log",
     script:
         "../scripts/fit_weights.py"

@@ -27,7 +27,9 @@ rule choose_lambda:
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
     output:
         f"{RESULTS}/model/{{character}}/smoothing.json",
+    cache: True
     params:
+        character="{character}",  # see phoneme_model
         code=code_hash("phoneme_model"),
         synthesis=settings("synthesis"),
         clips=CLIPS,

@@ -1,15 +1,21 @@
+REPORT_TRAJECTORIES = list(UTTERANCES)[:3]
+
+
 rule report:
     """The run: one self-contained HTML page with the pictures, metrics and links."""
+    # plain paths, not rules.<name>.output: with thousands of utterance inputs, Snakemake's
+    # bookkeeping of rule references costs time quadratic in the number of inputs
     input:
-        contact_sheet=rules.keyshapes.output.contact_sheet,
-        keyshape_metrics=rules.keyshapes.output.metrics,
+        contact_sheet=f"{RESULTS}/keyshapes/keyshapes.contact_sheet.png",
+        keyshape_metrics=f"{RESULTS}/keyshapes/keyshapes.metrics.json",
         sculpt_sheets=expand(f"{RESULTS}/characters/{{character}}/sculpt_sheet.png", character=CHARACTERS),
         crossmap_metrics=expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
         phoneme_plots=expand(f"{RESULTS}/model/{{character}}/phonemes.png", character=CHARACTERS),
-        trajectories=expand(f"{RESULTS}/trajectories/{{character}}/{{utt}}.npz", character=CHARACTERS, utt=UTTERANCES),
-        textgrids=expand(f"{RESULTS}/utterances/{{utt}}.TextGrid", utt=UTTERANCES),
-        usd=expand(f"{RESULTS}/usd/{{character}}/{{utt}}.{USD_EXT}", character=CHARACTERS, utt=UTTERANCES),
-        previews=expand(f"{RESULTS}/preview/{{character}}/{{utt}}.mp4", character=CHARACTERS, utt=UTTERANCES)
+        # the report plots the trajectories of the first few utterances and links every USD and preview
+        trajectories=[trajectory_path(c, u) for c in CHARACTERS for u in REPORT_TRAJECTORIES],
+        textgrids=[utterance_textgrid(u) for u in REPORT_TRAJECTORIES],
+        usd=[usd_path(c, u) for c in CHARACTERS for u in UTTERANCES],
+        previews=[preview_path(c, u) for c in CHARACTERS for u in UTTERANCES]
         if config["preview"]["enabled"]
         else [],
         evaluation=expand(f"{RESULTS}/evaluation/{{character}}/evaluation.json", character=CHARACTERS),
@@ -19,6 +25,7 @@ rule report:
         code=code_hash("report"),
         characters=list(CHARACTERS),
         utterances={u.id: (u.text or u.transcript or "") for u in UTTERANCES.values()},
+        shown=REPORT_TRAJECTORIES,
         bench_dir=f"{RESULTS}/bench",
         training=config["training"]["sheet"],
     log:

@@ -1,36 +1,132 @@
-def _utterance_inputs(wildcards):
-    utt = UTTERANCES[wildcards.utt]
-    return [str(p) for p in (utt.audio, utt.textgrid) if p is not None]
+# Per-utterance work (alignment, synthesis, export, preview) runs in batches of utterances
+# (config `utterances.batch_size`, lipsync.batches): one job per utterance would spend most
+# of its time starting an interpreter. Every utterance still has its own output files, and
+# a sheet edit reruns only the batch that holds the edited line. The rules are defined per
+# batch (Snakemake's procedural rule definition) because a batch's outputs are a list of
+# files that no single wildcard pattern describes.
+
+USD_EXT = config["export"]["format"]
+EXPORT = config["export"]
 
 
-rule align_utterance:
-    """Per utterance: phone timings and the audio (forced alignment, TextGrid, or TTS)."""
-    input:
-        _utterance_inputs,
-    output:
-        textgrid=f"{RESULTS}/utterances/{{utt}}.TextGrid",
-        wav=f"{RESULTS}/utterances/{{utt}}.wav",
-    params:
-        code=code_hash("align_utterance"),
-        utterance=lambda wc: UTTERANCES[wc.utt],
-    log:
-        f"{RESULTS}/logs/align_utterance/{{utt}}.log",
-    script:
-        "../scripts/align_utterance.py"
+def utterance_textgrid(utt):
+    return f"{RESULTS}/utterances/{utt}.TextGrid"
 
 
-rule synthesize:
-    """Per utterance and character: the weight trajectory (Eq. 2)."""
-    input:
-        textgrid=rules.align_utterance.output.textgrid,
-        model=rules.phoneme_model.output.model,
-        smoothing=rules.choose_lambda.output[0],
-    output:
-        f"{RESULTS}/trajectories/{{character}}/{{utt}}.npz",
-    params:
-        code=code_hash("synthesize"),
-        synthesis=settings("synthesis"),
-    log:
-        f"{RESULTS}/logs/synthesize/{{character}}/{{utt}}.log",
-    script:
-        "../scripts/synthesize.py"
+def utterance_wav(utt):
+    return f"{RESULTS}/utterances/{utt}.wav"
+
+
+def trajectory_path(character, utt):
+    return f"{RESULTS}/trajectories/{character}/{utt}.npz"
+
+
+def usd_path(character, utt):
+    return f"{RESULTS}/usd/{character}/{utt}.{USD_EXT}"
+
+
+def preview_path(character, utt):
+    return f"{RESULTS}/preview/{character}/{utt}.mp4"
+
+
+def weights_csv_path(character, utt):
+    return f"{RESULTS}/weights_export/{character}/{utt}.csv"
+
+
+def weights_json_path(character, utt):
+    return f"{RESULTS}/weights_export/{character}/{utt}.json"
+
+
+def arkit_csv_path(character, utt):
+    return f"{RESULTS}/weights_export/{character}/{utt}.arkit.csv"
+
+
+def _source_files(ids):
+    return [str(p) for u in ids for p in (UTTERANCES[u].audio, UTTERANCES[u].textgrid) if p is not None]
+
+
+def _animate_outputs(character, ids):
+    outputs = {
+        "trajectories": [trajectory_path(character, u) for u in ids],
+        "usd": [usd_path(character, u) for u in ids],
+    }
+    if EXPORT["weights_csv"]:
+        outputs["weights_csv"] = [weights_csv_path(character, u) for u in ids]
+        outputs["weights_json"] = [weights_json_path(character, u) for u in ids]
+    if EXPORT["arkit_weights"] and character in ARKIT_CHARACTERS:
+        outputs["arkit_csv"] = [arkit_csv_path(character, u) for u in ids]
+    return outputs
+
+
+for _batch, _ids in UTTERANCE_BATCHES.items():
+
+    rule:
+        """A batch of utterances: phone timings and the audio of each (forced alignment,
+        TextGrid, or TTS)."""
+        name:
+            f"align_utterances_{_batch}"
+        input:
+            _source_files(_ids),
+        output:
+            textgrids=[utterance_textgrid(u) for u in _ids],
+            wavs=[utterance_wav(u) for u in _ids],
+        params:
+            code=code_hash("align_utterances"),
+            utterances=[UTTERANCES[u] for u in _ids],
+        log:
+            f"{RESULTS}/logs/align_utterances/{_batch}.log",
+        script:
+            "../scripts/align_utterances.py"
+
+    for _character in CHARACTERS:
+
+        rule:
+            """A batch of utterances for one character: the weight trajectory (Eq. 2), the
+            animated mesh as USD with the audio (nonlinear blend + Poisson solve), and the
+            weight exports."""
+            name:
+                f"animate_{_batch}__{batch_name(_character)}"
+            input:
+                textgrids=[utterance_textgrid(u) for u in _ids],
+                wavs=[utterance_wav(u) for u in _ids],
+                model=f"{RESULTS}/model/{_character}/phonemes.json",
+                smoothing=f"{RESULTS}/model/{_character}/smoothing.json",
+                sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
+            output:
+                **_animate_outputs(_character, _ids),
+            params:
+                code=code_hash("animate"),
+                ids=_ids,
+                texts=[UTTERANCES[u].text or UTTERANCES[u].transcript or "" for u in _ids],
+                synthesis=settings("synthesis"),
+                export=settings("export"),
+            resources:
+                # per-batch rules have per-batch names, so the cluster profile cannot name them
+                mem_mb=4000,
+            log:
+                f"{RESULTS}/logs/animate/{_character}/{_batch}.log",
+            script:
+                "../scripts/animate.py"
+
+        if config["preview"]["enabled"]:
+
+            rule:
+                """A batch of utterances for one character: MP4 previews of the character
+                rendered headless, with sound."""
+                name:
+                    f"preview_{_batch}__{batch_name(_character)}"
+                input:
+                    usd=[usd_path(_character, u) for u in _ids],
+                    wavs=[utterance_wav(u) for u in _ids],
+                    sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
+                output:
+                    [preview_path(_character, u) for u in _ids],
+                params:
+                    code=code_hash("preview"),
+                    preview=settings("preview"),
+                resources:
+                    mem_mb=3000,
+                log:
+                    f"{RESULTS}/logs/preview/{_character}/{_batch}.log",
+                script:
+                    "../scripts/preview.py"

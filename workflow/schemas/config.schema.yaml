@@ -119,6 +119,15 @@ properties:
         type: string
         default: demo
         description: '"demo" (the demo corpus novel lines) or the path of an utterance sheet TSV'
+      batch_size:
+        type: integer
+        minimum: 1
+        default: 40
+        description: >-
+          utterances per job, on average (lipsync.batches): per-utterance work is a fraction of
+          a second, so one job per utterance would mostly start interpreters. Batches are
+          content-defined: editing, adding or removing a sheet line reruns only its batch.
+          1 gives one job per utterance.
   synthesis:
     type: object
     additionalProperties: false

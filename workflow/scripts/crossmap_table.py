@@ -1,10 +1,13 @@
-"""Rule crossmap_table: one clip of the cross-mapping NPZ -> TSV."""
+"""Rule crossmap_table: the cross-mapping NPZ -> one TSV per clip."""
 
 from lipsync.atomic import atomic_path
 from lipsync.crossmap import crossmap_table, load_crossmap
 from lipsync.runlog import logged
 
 with logged(snakemake.log[0]):
-    clip = load_crossmap(snakemake.input[0])[snakemake.wildcards.clip]
-    with atomic_path(snakemake.output[0]) as tmp:
-        crossmap_table(clip["time"], clip).to_csv(tmp, sep="\t", index=False, float_format="%.9g", na_rep="nan")
+    clips = load_crossmap(snakemake.input[0])
+    for clip, path in zip(snakemake.params.clips, snakemake.output):
+        with atomic_path(path) as tmp:
+            crossmap_table(clips[clip]["time"], clips[clip]).to_csv(
+                tmp, sep="\t", index=False, float_format="%.9g", na_rep="nan"
+            )

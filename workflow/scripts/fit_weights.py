@@ -1,7 +1,11 @@
-"""Rule fit_weights: one clip's frames + key-shapes -> NNLS weights TSV (Eq. 1)."""
+"""Rule fit_weights: every clip's frames + key-shapes -> NNLS weights TSV per clip (Eq. 1)."""
 
 from lipsync.blendfit import fit_weights
+from lipsync.keyshapes import load_keyshapes
 from lipsync.runlog import logged
 
-with logged(snakemake.log[0]):
-    fit_weights(snakemake.input.frames, snakemake.input.keyshapes, snakemake.output.weights)
+with logged(snakemake.log[0]) as log:
+    keyshapes = load_keyshapes(snakemake.input.keyshapes)
+    for clip, frames, weights in zip(snakemake.params.clips, snakemake.input.frames, snakemake.output.weights):
+        table = fit_weights(frames, keyshapes, weights, clip=clip)
+        log.info("%s: %d frames", clip, len(table))

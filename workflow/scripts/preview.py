@@ -1,6 +1,6 @@
-"""Rule preview: USD animation + audio -> MP4 rendered headless, with sound."""
+"""Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound."""
 
-from lipsync.characters import load_sculpts
+from lipsync.sculpts import load_sculpts
 from lipsync.preview import make_preview
 from lipsync.render import MeshRenderer
 from lipsync.runlog import logged
@@ -9,11 +9,12 @@ from lipsync.usd_export import read_metadata, read_points
 with logged(snakemake.log[0]) as log:
     opts = snakemake.params.preview
     sculpts = load_sculpts(snakemake.input.sculpts)
-    points = read_points(snakemake.input.usd)
-    fps = read_metadata(snakemake.input.usd)["fps"]
     # frame the face (the iBUG-68 landmarks) rather than the whole head, so the mouth is large
     face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:
-        renderer.fit(points, vertex_ids=face)
-        make_preview(snakemake.output[0], renderer, points, fps, snakemake.input.wav)
-    log.info("%d frames at %g fps", len(points), fps)
+        for usd, wav, mp4 in zip(snakemake.input.usd, snakemake.input.wavs, snakemake.output):
+            points = read_points(usd)
+            fps = read_metadata(usd)["fps"]
+            renderer.fit(points, vertex_ids=face)
+            make_preview(mp4, renderer, points, fps, wav)
+            log.info("%s: %d frames at %g fps", mp4, len(points), fps)

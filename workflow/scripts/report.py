@@ -10,8 +10,6 @@ from lipsync.alignment import read_textgrid
 from lipsync.report import Trajectory, build_report
 from lipsync.runlog import logged
 
-TRAJECTORIES_SHOWN = 3
-
 with logged(snakemake.log[0]):
     inp, par = snakemake.input, snakemake.params
     characters = par.characters
@@ -22,9 +20,10 @@ with logged(snakemake.log[0]):
         return dict(zip(characters, files))
 
     trajectories = []
-    for character, paths in zip(characters, np.array_split(np.array(inp.trajectories, dtype=object), len(characters))):
-        for utt, path, textgrid in list(zip(utterances, paths, inp.textgrids))[:TRAJECTORIES_SHOWN]:
-            data = np.load(path)
+    paths = iter(inp.trajectories)
+    for character in characters:
+        for utt, textgrid in zip(par.shown, inp.textgrids):
+            data = np.load(next(paths))
             trajectories.append(Trajectory(id=f"{character}: {utt}", weights=data["weights"], fps=float(data["fps"]),
                                            phones=read_textgrid(textgrid).phones))
     rows = []

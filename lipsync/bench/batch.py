@@ -1,0 +1,135 @@
+"""Workflow batch benchmark: many utterances through the Snakemake workflow.
+
+``python -m lipsync.bench batch [--utterances 1000] [--dag 10000] [--batch-size N] [--keep DIR]``
+
+1. Writes an utterance sheet of ``--utterances`` lines: half GRID s1 clips (audio +
+   transcript, forced alignment; each of the 200 clips several times under new ids), half
+   GRID sentences as text alone (speech made by espeak-ng).
+2. Runs the workflow's training targets for the default character on the default
+   (demo) training set: the phoneme model and smoothing weight. They come from the
+   between-workflow cache when the default run has been made before; the time is reported.
+3. Times the batch run itself, "after the model exists": alignment, synthesis, USD
+   export and weight exports of every utterance (previews off), on all cores. Reports
+   the wall time, utterances per second and the number of jobs.
+4. Times DAG building (``snakemake -n``) for a sheet of ``--dag`` text lines, previews on.
+
+The work folder is temporary unless ``--keep DIR`` is given. Needs the GRID s1 folder
+(``--data``, default the shared data folder or ``$LIPSYNC_DATA/grid_s1``).
+"""
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+CHARACTER = "performer"
+
+
+def _default_data():
+    env = os.environ.get("LIPSYNC_DATA")
+    base = Path(env) if env else REPO.parent / "shared" / "data"
+    return base / "grid_s1"
+
+
+def _snakemake(work, *args, config, cores):
+    cmd = [
+        str(Path(sys.executable).with_name("snakemake")), "--snakefile", str(REPO / "Snakefile"),
+        "--directory", str(work), "--profile", str(REPO / "profiles" / "default"), "--cores", str(cores),
+        *args, "--configfile", str(config),
+    ]
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=work, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seconds = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-4000:]}")
+    return seconds, proc.stdout
+
+
+def _jobs(output):
+    match = re.search(r"^total\s+(\d+)\s*$", output, flags=re.M)
+    return int(match.group(1)) if match else 0
+
+
+def write_sheet(path, n, grid_dir):
+    """An utterance sheet of ``n`` lines: GRID audio + transcript, and GRID sentences as text."""
+    from lipsync.alignment import grid_transcript
+
+    videos = sorted(Path(grid_dir, "video").glob("*.mpg"))
+    if not videos:
+        raise FileNotFoundError(f"no GRID videos in {grid_dir}/video")
+    sentences = [(v, grid_transcript(Path(grid_dir, "align", f"{v.stem}.align"))) for v in videos]
+    lines = ["id\taudio\ttranscript\ttext"]
+    for k in range(n):
+        video, sentence = sentences[k % len(sentences)]
+        if k % 2 == 0:
+            lines.append(f"grid_{k:05d}_{video.stem}\t{video}\t{sentence}\t")
+        else:
+            lines.append(f"text_{k:05d}\t\t\t{sentence.capitalize()}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _config(path, sheet, preview, batch_size):
+    text = f"utterances: {{sheet: '{sheet}'" + (f", batch_size: {batch_size}" if batch_size else "") + "}\n"
+    text += f"preview: {{enabled: {'true' if preview else 'false'}}}\n"
+    Path(path).write_text(text)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m lipsync.bench batch", description=__doc__.split("\n")[0])
+    parser.add_argument("--utterances", type=int, default=1000)
+    parser.add_argument("--dag", type=int, default=10000, help="sheet size for the DAG-building time (0 = skip)")
+    parser.add_argument("--batch-size", type=int, default=None, help="utterances.batch_size (default: config's)")
+    parser.add_argument("--cores", type=int, default=os.cpu_count())
+    parser.add_argument("--data", type=Path, default=_default_data())
+    parser.add_argument("--keep", type=Path, default=None, help="work folder to keep (default: temporary)")
+    args = parser.parse_args(argv)
+
+    with tempfile.TemporaryDirectory(prefix="lipsync-batch-") as tmp:
+        work = (args.keep or Path(tmp)).resolve()
+        work.mkdir(parents=True, exist_ok=True)
+        sheet, config = work / "utterances.tsv", work / "config.yaml"
+        write_sheet(sheet, args.utterances, args.data)
+        _config(config, sheet, preview=False, batch_size=args.batch_size)
+        model = [f"results/model/{CHARACTER}/phonemes.json", f"results/model/{CHARACTER}/smoothing.json"]
+        train_s, _ = _snakemake(work, *model, config=config, cores=args.cores)
+
+        from lipsync.sheets import read_utterance_sheet
+
+        ids = [u.id for u in read_utterance_sheet(sheet)]
+        targets = [f"results/usd/{CHARACTER}/{u}.usdc" for u in ids]
+        targets += [f"results/weights_export/{CHARACTER}/{u}.csv" for u in ids]
+        load_before = os.getloadavg()
+        batch_s, out = _snakemake(work, *targets, config=config, cores=args.cores)
+        result = {
+            "utterances": len(ids),
+            "kinds": {"audio+transcript": sum(u.startswith("grid_") for u in ids),
+                      "text (espeak-ng)": sum(u.startswith("text_") for u in ids)},
+            "cores": args.cores,
+            "batch_size": args.batch_size or "config default",
+            "training_targets_s": train_s,
+            "batch_wall_s": batch_s,
+            "utterances_per_s": len(ids) / batch_s,
+            "jobs": _jobs(out),
+            "steps": "alignment (or TTS), synthesis, USD export (.usdc, blendshapes), weight CSV/JSON",
+            "goal_utterances_per_s": 5.0,
+            "load_average_before": load_before,
+            "usd_bytes_total": sum(p.stat().st_size for p in (work / "results" / "usd" / CHARACTER).glob("*.usdc")),
+        }
+        if args.dag:
+            dag_sheet, dag_config = work / "dag_utterances.tsv", work / "dag_config.yaml"
+            rows = ["id\ttext"] + [f"line_{k:05d}\tBin blue at f two now number {k}" for k in range(args.dag)]
+            dag_sheet.write_text("\n".join(rows) + "\n")
+            _config(dag_config, dag_sheet, preview=True, batch_size=args.batch_size)
+            times = []
+            for _ in range(3):
+                seconds, out = _snakemake(work, "-n", config=dag_config, cores=args.cores)
+                times.append(seconds)
+            result["dag"] = {"utterances": args.dag, "wall_s_median_of_3": sorted(times)[1], "wall_s": times,
+                             "jobs": _jobs(out), "goal_s": 30.0,
+                             "note": "snakemake -n on the whole workflow, interpreter start included"}
+    return result

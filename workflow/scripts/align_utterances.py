@@ -1,0 +1,12 @@
+"""Rule align_utterances_<batch>: each utterance -> phone TextGrid + WAV (alignment, TextGrid or TTS)."""
+
+from lipsync.alignment import write_textgrid
+from lipsync.runlog import logged
+from lipsync.utterances import prepare_utterance
+
+with logged(snakemake.log[0]) as log:
+    outputs = zip(snakemake.params.utterances, snakemake.output.textgrids, snakemake.output.wavs)
+    for utterance, textgrid, wav in outputs:
+        alignment = prepare_utterance(utterance, wav)
+        write_textgrid(alignment, textgrid)
+        log.info("%s: %.2f s, %d phones", utterance.id, alignment.duration, len(alignment.phones))

@@ -1,0 +1,52 @@
+"""Rule animate_<batch>__<character>: for each utterance of the batch, phone timings + phoneme
+model -> weight trajectory (Eq. 2) -> animated USD mesh with the audio, and the weight exports."""
+
+import json
+
+import numpy as np
+
+from lipsync import __version__
+from lipsync.alignment import read_textgrid
+from lipsync.atomic import save_npz
+from lipsync.sculpts import load_sculpts
+from lipsync.crossmap import build_meshik
+from lipsync.phonemes import PhonemeModel
+from lipsync.provenance import file_hash
+from lipsync.runlog import logged
+from lipsync.synthesis import synthesize_trajectory
+from lipsync.usd_export import write_animated_mesh
+from lipsync.weights_export import sculpt_names, write_arkit_csv, write_weights_csv, write_weights_json
+
+with logged(snakemake.log[0]) as log:
+    inp, out, params = snakemake.input, snakemake.output, snakemake.params
+    opts, export = params.synthesis, params.export
+    model = PhonemeModel.load(inp.model)
+    lam = json.loads(open(inp.smoothing).read())["lambda"]
+    fps = float(opts["fps"])
+    sculpts = load_sculpts(inp.sculpts)
+    ik = build_meshik(sculpts)  # factored once for the whole batch
+    names = sculpt_names(len(sculpts["sculpts"]))
+    blendshapes = dict(zip(names, sculpts["sculpts"])) if export["blendshapes"] else None
+    hashes = {"characterHash": file_hash(inp.sculpts), "modelHash": file_hash(inp.model)}
+    for k, utt in enumerate(params.ids):
+        alignment = read_textgrid(inp.textgrids[k])
+        weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)
+        save_npz(out.trajectories[k], weights=weights, fps=np.asarray(fps), lam=np.asarray(lam),
+                 time=np.arange(len(weights)) / fps, duration=np.asarray(alignment.duration))
+        points = ik.blend(weights)
+        write_animated_mesh(
+            out.usd[k], points, sculpts["face_vertex_counts"], sculpts["face_vertex_indices"], fps,
+            rest_points=sculpts["rest"], blendshapes=blendshapes, weights=weights if blendshapes else None,
+            audio_path=inp.wavs[k], meters_per_unit=float(sculpts["meters_per_unit"]),
+            custom_data={"utterance": utt, "text": params.texts[k], "character": str(sculpts["name"]),
+                         "toolVersion": __version__, **hashes},
+        )
+        if "weights_csv" in out.keys():
+            write_weights_csv(out.weights_csv[k], weights, names, fps)
+            write_weights_json(out.weights_json[k], weights, names, fps)
+        if "arkit_csv" in out.keys():
+            write_arkit_csv(
+                out.arkit_csv[k], weights, sculpts["weights"], [str(n) for n in sculpts["weight_names"]], fps,
+                neutral_index=int(sculpts["neutral_index"]), source=utt,
+            )
+        log.info("%s: %d frames at %g fps, lambda %g, %d points", utt, len(weights), fps, lam, points.shape[1])
