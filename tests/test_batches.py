@@ -77,3 +77,63 @@ def test_names_follow_the_first_id_and_stay_distinct():
 def test_size_must_be_a_positive_integer(size):
     with pytest.raises(ValueError, match="positive integer"):
         batch_items(["a"], size)
+
+
+# ------------------------------------------------------------------ manifests
+
+
+@pytest.fixture
+def batch_files(tmp_path):
+    files = {"wav": [], "textgrid": []}
+    for k in range(3):
+        for kind in files:
+            path = tmp_path / f"u{k}.{kind}"
+            path.write_bytes(bytes([k]) * (k + 1) + kind.encode())
+            files[kind].append(path)
+    return ["u0", "u1", "u2"], files
+
+
+def test_manifest_round_trip(tmp_path, batch_files):
+    from lipsync.batches import read_manifest, write_manifest
+
+    ids, files = batch_files
+    write_manifest(tmp_path / "m.tsv", ids, files)
+    rows = read_manifest(tmp_path / "m.tsv")
+    assert list(rows) == ids
+    for k, item_id in enumerate(ids):
+        assert rows[item_id] == {kind: str(files[kind][k]) for kind in files}
+    # listed relative to the manifest: the same from any working directory
+    assert "\tu0.wav\t" in (tmp_path / "m.tsv").read_text()
+
+
+def test_manifest_names_a_missing_file(tmp_path, batch_files):
+    from lipsync.batches import read_manifest, write_manifest
+    from lipsync.errors import InputError
+
+    ids, files = batch_files
+    write_manifest(tmp_path / "m.tsv", ids, files)
+    files["wav"][1].unlink()
+    with pytest.raises(InputError, match=r"u1\.wav is missing") as err:
+        read_manifest(tmp_path / "m.tsv")
+    assert "m.tsv" in str(err.value)
+    assert list(read_manifest(tmp_path / "m.tsv", check=False)) == ids
+
+
+def test_manifest_names_a_changed_file(tmp_path, batch_files):
+    from lipsync.batches import read_manifest, write_manifest
+    from lipsync.errors import InputError
+
+    ids, files = batch_files
+    write_manifest(tmp_path / "m.tsv", ids, files)
+    files["textgrid"][2].write_bytes(b"edited")
+    with pytest.raises(InputError, match=r"u2\.textgrid changed after the batch"):
+        read_manifest(tmp_path / "m.tsv")
+
+
+def test_manifest_needs_one_file_per_id(tmp_path, batch_files):
+    from lipsync.batches import write_manifest
+
+    ids, files = batch_files
+    with pytest.raises(ValueError, match="2 wav files for 3 ids"):
+        write_manifest(tmp_path / "m.tsv", ids, {"wav": files["wav"][:2]})
+    assert not (tmp_path / "m.tsv").exists()

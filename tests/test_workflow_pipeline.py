@@ -58,6 +58,13 @@ def test_utterances_ran_as_one_batch(pipeline_run):
     batch = "line_text"
     assert batch_jobs == sorted([f"align_utterances_{batch}", f"animate_{batch}__{CHARACTER}",
                                  f"preview_{batch}__{CHARACTER}"]), batch_jobs
+    from lipsync.batches import read_manifest
+
+    # each batch job hands its files to the next through a manifest with their digests
+    aligned = read_manifest(pipeline_run.results / "manifests" / "align" / f"{batch}.tsv")
+    animated = read_manifest(pipeline_run.results / "manifests" / "animate" / CHARACTER / f"{batch}.tsv")
+    assert list(aligned) == list(animated) == list(pipeline_run.utterances)
+    assert animated["line_text"]["usd"].endswith(f"usd/{CHARACTER}/line_text.usdc")
     logs = pipeline_run.results / "logs"
     text = (logs / "animate" / CHARACTER / f"{batch}.log").read_text()
     assert all(utt in text for utt in pipeline_run.utterances), text

@@ -21,12 +21,12 @@ RULE_MODULES = {
     ),
     "crossmap": ("crossmap", "sculpts", "meshik", "deformation", "meshes", "blendfit", "atomic"),
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
-    "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "atomic"),
+    "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "batches", "atomic"),
     "animate": (
         "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "deformation",
-        "weights_export", "crossmap", "sculpts", "meshes", "atomic",
+        "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
     ),
-    "preview": ("render", "preview", "usd_export", "sculpts", "meshes", "atomic"),
+    "preview": ("render", "preview", "usd_export", "sculpts", "meshes", "batches", "atomic"),
     "evaluate": (
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
         "keyshapes", "features", "meshik", "deformation", "meshes", "atomic",

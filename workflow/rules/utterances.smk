@@ -3,7 +3,9 @@
 # of its time starting an interpreter. Every utterance still has its own output files, and
 # a sheet edit reruns only the batch that holds the edited line. The rules are defined per
 # batch (Snakemake's procedural rule definition) because a batch's outputs are a list of
-# files that no single wildcard pattern describes.
+# files that no single wildcard pattern describes. A batch job hands its files to the next
+# through a manifest (lipsync.batches): Snakemake's per-output checksums of every input
+# would otherwise cost time quadratic in the batch size.
 
 USD_EXT = config["export"]["format"]
 EXPORT = config["export"]
@@ -41,12 +43,21 @@ def arkit_csv_path(character, utt):
     return f"{RESULTS}/weights_export/{character}/{utt}.arkit.csv"
 
 
+def align_manifest(batch):
+    return f"{RESULTS}/manifests/align/{batch}.tsv"
+
+
+def animate_manifest(character, batch):
+    return f"{RESULTS}/manifests/animate/{character}/{batch}.tsv"
+
+
 def _source_files(ids):
     return [str(p) for u in ids for p in (UTTERANCES[u].audio, UTTERANCES[u].textgrid) if p is not None]
 
 
-def _animate_outputs(character, ids):
+def _animate_outputs(character, batch, ids):
     outputs = {
+        "manifest": animate_manifest(character, batch),
         "trajectories": [trajectory_path(character, u) for u in ids],
         "usd": [usd_path(character, u) for u in ids],
     }
@@ -70,6 +81,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
         output:
             textgrids=[utterance_textgrid(u) for u in _ids],
             wavs=[utterance_wav(u) for u in _ids],
+            manifest=align_manifest(_batch),
         params:
             code=code_hash("align_utterances"),
             utterances=[UTTERANCES[u] for u in _ids],
@@ -87,13 +99,12 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
             name:
                 f"animate_{_batch}__{batch_name(_character)}"
             input:
-                textgrids=[utterance_textgrid(u) for u in _ids],
-                wavs=[utterance_wav(u) for u in _ids],
+                alignments=align_manifest(_batch),
                 model=f"{RESULTS}/model/{_character}/phonemes.json",
                 smoothing=f"{RESULTS}/model/{_character}/smoothing.json",
                 sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
             output:
-                **_animate_outputs(_character, _ids),
+                **_animate_outputs(_character, _batch, _ids),
             params:
                 code=code_hash("animate"),
                 ids=_ids,
@@ -116,13 +127,14 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 name:
                     f"preview_{_batch}__{batch_name(_character)}"
                 input:
-                    usd=[usd_path(_character, u) for u in _ids],
-                    wavs=[utterance_wav(u) for u in _ids],
+                    animation=animate_manifest(_character, _batch),
+                    alignments=align_manifest(_batch),
                     sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
                 output:
                     [preview_path(_character, u) for u in _ids],
                 params:
                     code=code_hash("preview"),
+                    ids=_ids,
                     preview=settings("preview"),
                 resources:
                     mem_mb=3000,

@@ -1,6 +1,7 @@
 """Rule align_utterances_<batch>: each utterance -> phone TextGrid + WAV (alignment, TextGrid or TTS)."""
 
 from lipsync.alignment import write_textgrid
+from lipsync.batches import write_manifest
 from lipsync.runlog import logged
 from lipsync.utterances import prepare_utterance
 
@@ -10,3 +11,6 @@ with logged(snakemake.log[0]) as log:
         alignment = prepare_utterance(utterance, wav)
         write_textgrid(alignment, textgrid)
         log.info("%s: %.2f s, %d phones", utterance.id, alignment.duration, len(alignment.phones))
+    ids = [u.id for u in snakemake.params.utterances]
+    write_manifest(snakemake.output.manifest, ids,
+                   {"textgrid": snakemake.output.textgrids, "wav": snakemake.output.wavs})

@@ -8,6 +8,7 @@ import numpy as np
 from lipsync import __version__
 from lipsync.alignment import read_textgrid
 from lipsync.atomic import save_npz
+from lipsync.batches import read_manifest, write_manifest
 from lipsync.sculpts import load_sculpts
 from lipsync.crossmap import build_meshik
 from lipsync.phonemes import PhonemeModel
@@ -20,6 +21,7 @@ from lipsync.weights_export import sculpt_names, write_arkit_csv, write_weights_
 with logged(snakemake.log[0]) as log:
     inp, out, params = snakemake.input, snakemake.output, snakemake.params
     opts, export = params.synthesis, params.export
+    alignments = read_manifest(inp.alignments)
     model = PhonemeModel.load(inp.model)
     lam = json.loads(open(inp.smoothing).read())["lambda"]
     fps = float(opts["fps"])
@@ -29,7 +31,7 @@ with logged(snakemake.log[0]) as log:
     blendshapes = dict(zip(names, sculpts["sculpts"])) if export["blendshapes"] else None
     hashes = {"characterHash": file_hash(inp.sculpts), "modelHash": file_hash(inp.model)}
     for k, utt in enumerate(params.ids):
-        alignment = read_textgrid(inp.textgrids[k])
+        alignment = read_textgrid(alignments[utt]["textgrid"])
         weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)
         save_npz(out.trajectories[k], weights=weights, fps=np.asarray(fps), lam=np.asarray(lam),
                  time=np.arange(len(weights)) / fps, duration=np.asarray(alignment.duration))
@@ -37,7 +39,7 @@ with logged(snakemake.log[0]) as log:
         write_animated_mesh(
             out.usd[k], points, sculpts["face_vertex_counts"], sculpts["face_vertex_indices"], fps,
             rest_points=sculpts["rest"], blendshapes=blendshapes, weights=weights if blendshapes else None,
-            audio_path=inp.wavs[k], meters_per_unit=float(sculpts["meters_per_unit"]),
+            audio_path=alignments[utt]["wav"], meters_per_unit=float(sculpts["meters_per_unit"]),
             custom_data={"utterance": utt, "text": params.texts[k], "character": str(sculpts["name"]),
                          "toolVersion": __version__, **hashes},
         )
@@ -50,3 +52,4 @@ with logged(snakemake.log[0]) as log:
                 neutral_index=int(sculpts["neutral_index"]), source=utt,
             )
         log.info("%s: %d frames at %g fps, lambda %g, %d points", utt, len(weights), fps, lam, points.shape[1])
+    write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories})

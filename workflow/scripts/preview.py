@@ -1,9 +1,10 @@
 """Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound."""
 
-from lipsync.sculpts import load_sculpts
+from lipsync.batches import read_manifest
 from lipsync.preview import make_preview
 from lipsync.render import MeshRenderer
 from lipsync.runlog import logged
+from lipsync.sculpts import load_sculpts
 from lipsync.usd_export import read_metadata, read_points
 
 with logged(snakemake.log[0]) as log:
@@ -12,7 +13,9 @@ with logged(snakemake.log[0]) as log:
     # frame the face (the iBUG-68 landmarks) rather than the whole head, so the mouth is large
     face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:
-        for usd, wav, mp4 in zip(snakemake.input.usd, snakemake.input.wavs, snakemake.output):
+        animation, alignments = read_manifest(snakemake.input.animation), read_manifest(snakemake.input.alignments)
+        for utt, mp4 in zip(snakemake.params.ids, snakemake.output):
+            usd, wav = animation[utt]["usd"], alignments[utt]["wav"]
             points = read_points(usd)
             fps = read_metadata(usd)["fps"]
             renderer.fit(points, vertex_ids=face)
