@@ -29,6 +29,8 @@ rule fit_weights:
     params:
         code=code_hash("fit_weights"),
         clips=CLIPS,
+    benchmark:
+        f"{RESULTS}/benchmarks/fit_weights.tsv"
     log:
         f"{RESULTS}/logs/fit_weights.log",
     script:

@@ -28,6 +28,8 @@ rule report:
         shown=REPORT_TRAJECTORIES,
         bench_dir=f"{RESULTS}/bench",
         training=config["training"]["sheet"],
+    benchmark:
+        f"{RESULTS}/benchmarks/report.tsv"
     log:
         f"{RESULTS}/logs/report.log",
     script:

@@ -12,6 +12,8 @@ rule sculpt:
     params:
         code=code_hash("sculpt"),
         spec=lambda wc: CHARACTERS[wc.character],
+    benchmark:
+        f"{RESULTS}/benchmarks/sculpt/{{character}}.tsv"
     log:
         f"{RESULTS}/logs/sculpt/{{character}}.log",
     script:

@@ -85,6 +85,8 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
         params:
             code=code_hash("align_utterances"),
             utterances=[UTTERANCES[u] for u in _ids],
+        benchmark:
+            f"{RESULTS}/benchmarks/align_utterances/{_batch}.tsv"
         log:
             f"{RESULTS}/logs/align_utterances/{_batch}.log",
         script:
@@ -114,6 +116,8 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
             resources:
                 # per-batch rules have per-batch names, so the cluster profile cannot name them
                 mem_mb=4000,
+            benchmark:
+                f"{RESULTS}/benchmarks/animate/{_character}/{_batch}.tsv"
             log:
                 f"{RESULTS}/logs/animate/{_character}/{_batch}.log",
             script:
@@ -138,6 +142,8 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                     preview=settings("preview"),
                 resources:
                     mem_mb=3000,
+                benchmark:
+                    f"{RESULTS}/benchmarks/preview/{_character}/{_batch}.tsv"
                 log:
                     f"{RESULTS}/logs/preview/{_character}/{_batch}.log",
                 script:
