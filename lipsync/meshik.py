@@ -20,26 +20,36 @@ an anchor (listed in ``auto_anchors_``); with ``auto_anchor=False`` such a compo
 
 Static triangles. Triangles that no example deforms (all ``T_k = I`` within ``static_tol``) have
 ``M(w) = (sum_k w_k) I``; their contribution is precomputed, so per-frame work runs only over the
-deformed ("active") triangles.
+deformed ("active") triangles. (On the ICT head the examples really deform most of the head:
+40,676 of 52,220 triangles at 1e-9, still 38,113 at 1e-4 and 31,661 at 1e-2, so a looser
+tolerance buys little and is not used.)
 
-Speed. The cost is Poisson solves (cholespy, ~1 ms per right-hand-side column on the ICT head,
-flat in the number of columns) and per-triangle kernels. A Gauss-Newton iteration needs one
-solve of 3 columns (the energy at the new weights, whose ``x`` also gives the next gradient);
-a Schur complement needs 3K more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats
-the frames as a clip: each frame starts from the better of ``w0`` and the previous frame's
-solution and reuses the previous frame's model, which BFGS updates keep close to the true
-Hessian, so few Schur complements are computed. Per-frame vertex arrays are vertex-major
-``(n, 3, T)``, the solver's right-hand-side layout.
+Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass of
+:func:`lipsync.meshik_kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
+side), one Poisson solve of 3 columns (cholespy, ~0.8-1.2 ms a column on the ICT head, flat in
+the number of columns) and one pass of :func:`lipsync.meshik_kernels.residual` (energy and
+gradient from the per-triangle residual; the sums over examples are BLAS products). A
+Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
+more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
+frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
+frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
+computed. Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's right-hand-side
+layout. Large work arrays are kept per thread and reused (fresh ones cost page faults), so one
+MeshIK must not run two calls at once in one thread (it never does by itself); BLAS runs on one
+thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored
+after the call).
 """
 
+import contextlib
+import threading
 import warnings
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit
 from scipy.sparse.csgraph import connected_components
 
 from lipsync import deformation as dg
+from lipsync import meshik_kernels as kern
 from lipsync.errors import ConvergenceError, InputError
 
 # numba probes TBB first and warns that this machine's TBB is too old, then uses OpenMP
@@ -74,169 +84,6 @@ class _Factor:
             self._chol.solve(b, x)
             return x
         return self._lu.solve(b)
-
-
-@njit(cache=True, inline="always")
-def _fill(M, p, q, r0, r1, r2, t2):
-    # M = I + p [r]_x + q (r r^T - t2 I)
-    M[0, 0] = 1.0 + q * (r0 * r0 - t2)
-    M[1, 1] = 1.0 + q * (r1 * r1 - t2)
-    M[2, 2] = 1.0 + q * (r2 * r2 - t2)
-    M[0, 1] = -p * r2 + q * r0 * r1
-    M[1, 0] = p * r2 + q * r0 * r1
-    M[0, 2] = p * r1 + q * r0 * r2
-    M[2, 0] = -p * r1 + q * r0 * r2
-    M[1, 2] = -p * r0 + q * r1 * r2
-    M[2, 1] = p * r0 + q * r1 * r2
-
-
-@njit(cache=True, inline="always")
-def _exp_and_jacobian(r0, r1, r2, R, J, want_j):
-    """R = exp([r]_x) and (if want_j) the left Jacobian J(r), Rodrigues form."""
-    t2 = r0 * r0 + r1 * r1 + r2 * r2
-    t = np.sqrt(t2)
-    if t < 1e-4:  # dg.SMALL_ANGLE
-        a = 1.0 - t2 / 6.0
-        b = 0.5 - t2 / 24.0
-        c = 1.0 / 6.0 - t2 / 120.0
-    else:
-        st = np.sin(t)
-        a = st / t
-        b = (1.0 - np.cos(t)) / t2
-        c = (t - st) / (t2 * t)
-    _fill(R, a, b, r0, r1, r2, t2)
-    if want_j:
-        _fill(J, b, c, r0, r1, r2, t2)
-
-
-# The kernels are serial (nogil): on the shared 2-core machine numba's thread pool made them
-# 2-4x slower under load, and the per-frame work is small.
-@njit(cache=True, nogil=True)
-def _blend_kernel(Y, tri, coef, area, g0, s):
-    """Per frame: G^T A (M B) into a vertex-major (n, 3, T) array; and sum a |M B|^2 (T,).
-
-    Y (T, ma, 9): blended rotation vector (3) and blended S B (3x2 row-major) of the active
-    triangles; the static triangles add ``s_f g0`` (g0 (n, 3), s (T,) the weight sums).
-    """
-    T, ma = Y.shape[0], Y.shape[1]
-    n = g0.shape[0]
-    rhs = np.empty((n, 3, T))
-    for v in range(n):
-        for c in range(3):
-            for f in range(T):
-                rhs[v, c, f] = g0[v, c] * s[f]
-    fwf = np.zeros(T)
-    R = np.empty((3, 3))
-    J = np.empty((3, 3))
-    # triangles outside, frames inside: a vertex's (3, T) block is touched once per triangle
-    for t in range(ma):
-        for f in range(T):
-            y = Y[f, t]
-            _exp_and_jacobian(y[0], y[1], y[2], R, J, False)
-            for c in range(3):
-                m0 = R[c, 0] * y[3] + R[c, 1] * y[5] + R[c, 2] * y[7]
-                m1 = R[c, 0] * y[4] + R[c, 1] * y[6] + R[c, 2] * y[8]
-                fwf[f] += area[t] * (m0 * m0 + m1 * m1)
-                for l in range(3):
-                    rhs[tri[t, l], c, f] += coef[t, 0, l] * m0 + coef[t, 1, l] * m1
-    return rhs, fwf
-
-
-@njit(cache=True, nogil=True)
-def _jacobian_kernel(Y, logs, P, tri, coef, area, n):
-    """Per frame: sqrt(a) dF/dw (ma*6, K), G^T A dF/dw (n, 3, K) and <dF/dw_k, A F> (K).
-
-    logs (ma, 3, K) example rotation vectors, P (ma, 3, 2, K) example S_k B.
-    """
-    T, ma = Y.shape[0], Y.shape[1]
-    K = logs.shape[2]
-    Jw = np.empty((T, ma * 6, K))
-    gtwj = np.zeros((T, n, 3, K))
-    jtwf = np.zeros((T, K))
-    for f in range(T):
-        R = np.empty((3, 3))
-        Jl = np.empty((3, 3))
-        Q = np.empty((3, 2))
-        om = np.empty((3, K))
-        jk = np.empty((3, 2, K))
-        for t in range(ma):
-            y = Y[f, t]
-            _exp_and_jacobian(y[0], y[1], y[2], R, Jl, True)
-            for c in range(3):
-                Q[c, 0] = R[c, 0] * y[3] + R[c, 1] * y[5] + R[c, 2] * y[7]
-                Q[c, 1] = R[c, 0] * y[4] + R[c, 1] * y[6] + R[c, 2] * y[8]
-            for i in range(3):
-                for k in range(K):
-                    om[i, k] = Jl[i, 0] * logs[t, 0, k] + Jl[i, 1] * logs[t, 1, k] + Jl[i, 2] * logs[t, 2, k]
-            for j in range(2):
-                for k in range(K):
-                    # d(R S B)/dw_k = [omega_k]_x Q + R (S_k B)
-                    jk[0, j, k] = om[1, k] * Q[2, j] - om[2, k] * Q[1, j]
-                    jk[1, j, k] = om[2, k] * Q[0, j] - om[0, k] * Q[2, j]
-                    jk[2, j, k] = om[0, k] * Q[1, j] - om[1, k] * Q[0, j]
-                for c in range(3):
-                    for k in range(K):
-                        jk[c, j, k] += R[c, 0] * P[t, 0, j, k] + R[c, 1] * P[t, 1, j, k] + R[c, 2] * P[t, 2, j, k]
-            sa = np.sqrt(area[t])
-            for c in range(3):
-                for j in range(2):
-                    q = area[t] * Q[c, j]
-                    row = t * 6 + c * 2 + j
-                    for k in range(K):
-                        Jw[f, row, k] = sa * jk[c, j, k]
-                        jtwf[f, k] += q * jk[c, j, k]
-                for l in range(3):
-                    v = tri[t, l]
-                    c0, c1 = coef[t, 0, l], coef[t, 1, l]
-                    for k in range(K):
-                        gtwj[f, v, c, k] += c0 * jk[c, 0, k] + c1 * jk[c, 1, k]
-    return Jw, gtwj, jtwf
-
-
-@njit(cache=True, nogil=True)
-def _gradient_kernel(Y, x, logs, P, tri, g, area):
-    """Per frame: <dF/dw_k, A (D(x) - F)> summed over the active triangles, shape (T, K).
-
-    x (n, 3, T) vertex-major positions.
-    """
-    T, ma = Y.shape[0], Y.shape[1]
-    K = logs.shape[2]
-    out = np.zeros((T, K))
-    R = np.empty((3, 3))
-    Jl = np.empty((3, 3))
-    Q = np.empty((3, 2))
-    e = np.empty((3, 2))
-    Et = np.empty((3, 2))
-    for t in range(ma):  # triangles outside, frames inside (see _blend_kernel)
-        for f in range(T):
-            y = Y[f, t]
-            _exp_and_jacobian(y[0], y[1], y[2], R, Jl, True)
-            a = area[t]
-            for c in range(3):
-                Q[c, 0] = R[c, 0] * y[3] + R[c, 1] * y[5] + R[c, 2] * y[7]
-                Q[c, 1] = R[c, 0] * y[4] + R[c, 1] * y[6] + R[c, 2] * y[8]
-                for j in range(2):
-                    d = 0.0
-                    for l in range(3):
-                        d += g[t, j, l] * x[tri[t, l], c, f]
-                    e[c, j] = a * (d - Q[c, j])
-            # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
-            z0 = Q[1, 0] * e[2, 0] - Q[2, 0] * e[1, 0] + Q[1, 1] * e[2, 1] - Q[2, 1] * e[1, 1]
-            z1 = Q[2, 0] * e[0, 0] - Q[0, 0] * e[2, 0] + Q[2, 1] * e[0, 1] - Q[0, 1] * e[2, 1]
-            z2 = Q[0, 0] * e[1, 0] - Q[1, 0] * e[0, 0] + Q[0, 1] * e[1, 1] - Q[1, 1] * e[0, 1]
-            u0 = Jl[0, 0] * z0 + Jl[1, 0] * z1 + Jl[2, 0] * z2
-            u1 = Jl[0, 1] * z0 + Jl[1, 1] * z1 + Jl[2, 1] * z2
-            u2 = Jl[0, 2] * z0 + Jl[1, 2] * z1 + Jl[2, 2] * z2
-            # <R P_k, e> = <P_k, R^T e>
-            for c in range(3):
-                for j in range(2):
-                    Et[c, j] = R[0, c] * e[0, j] + R[1, c] * e[1, j] + R[2, c] * e[2, j]
-            for k in range(K):
-                v = u0 * logs[t, 0, k] + u1 * logs[t, 1, k] + u2 * logs[t, 2, k]
-                for c in range(3):
-                    v += P[t, c, 0, k] * Et[c, 0] + P[t, c, 1, k] * Et[c, 1]
-                out[f, k] += v
-    return out
 
 
 def _bfgs(H, s, y):
@@ -285,7 +132,28 @@ class _System:
         self.free = np.setdiff1d(np.arange(n), self.fixed)
         Lr = L[self.free]
         self.L_fC = Lr[:, self.fixed].tocsr()
+        self.L_C = L[self.fixed].tocsr()
         self.factor = _Factor(Lr[:, self.free])
+
+
+#: A frame also stops when its next (model) step is below this fraction of ``tol``.
+PREDICTED_STOP = 0.5
+
+_BLAS = []
+
+
+def _single_threaded_blas():
+    """Context: BLAS on one thread. Its matrix products here are thin (K = 15 inner) and
+    memory-bound; two BLAS threads on the shared 2-core machine (beside the worker thread of
+    :meth:`MeshIK.blend`) were 2-6x slower than one."""
+    if not _BLAS:
+        try:  # installed with scikit-learn (uv.lock); without it BLAS keeps its threads
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS.append(ThreadpoolController())
+        except ImportError:  # pragma: no cover
+            _BLAS.append(None)
+    return contextlib.nullcontext() if _BLAS[0] is None else _BLAS[0].limit(limits=1, user_api="blas")
 
 
 def _check_finite(a, what, path=None):
@@ -381,21 +249,27 @@ class MeshIK:
         Ba = B[active]
         P = S @ Ba  # (K, ma, 3, 2)
         self.logs_, self.stretch_ = logs, S
-        # per-frame weighted sums are one GEMM: weights (T,K) @ E (K, ma*9)
-        self._E = np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2).reshape(len(X), -1)
-        self._logs_k = np.ascontiguousarray(logs.transpose(1, 2, 0))
-        self._P_k = np.ascontiguousarray(P.transpose(1, 2, 3, 0))
+        # per triangle and example: log R_k (3) and S_k B (3x2); a frame's blend is w @ _Et[t]
+        self._Et = np.ascontiguousarray(
+            np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2).transpose(1, 0, 2))
+        # the same as (ma*9, K): blends of all frames are _E2 @ W.T, laid out (ma, 9, T)
+        self._E2 = np.ascontiguousarray(self._Et.transpose(0, 2, 1).reshape(-1, len(X)))
         self._tri = np.ascontiguousarray(F[active])
         self._coef = np.ascontiguousarray(g[active] * w[active, None, None])
         self._g = np.ascontiguousarray(g[active])
         self._area = np.ascontiguousarray(w[active])
-        # static triangles: F_t = s B_t with s = sum(w)
+        # static triangles: target s B_t with s = sum(w)
+        self._s_tri = np.ascontiguousarray(F[static])
+        self._s_g = np.ascontiguousarray(g[static])
+        self._s_area = np.ascontiguousarray(w[static])
+        self._s_B = np.ascontiguousarray(B[static])
         Bs = np.zeros((len(F), 3, 2))
         Bs[static] = B[static]
         self._g0 = np.ascontiguousarray(self.G.T @ (np.repeat(w, 2)[:, None] * Bs.transpose(0, 2, 1).reshape(-1, 3)))
         self._c_static = 2.0 * float(w[static].sum())
         self._systems = {}
         self._blend_system = self._system(self.anchors_)
+        self._local = threading.local()
 
     # -- helpers -------------------------------------------------------------------------
     def _system(self, fixed):
@@ -405,6 +279,15 @@ class MeshIK:
                 self._systems.pop(next(iter(self._systems)))
             self._systems[key] = _System(self.L, fixed, self.n_vertices)
         return self._systems[key]
+
+    def _buffer(self, name, shape):
+        """A reused work array (per thread): fresh arrays of tens of MB cost page faults per call."""
+        bufs = self._local.__dict__.setdefault("bufs", {})
+        size = int(np.prod(shape))
+        a = bufs.get(name)
+        if a is None or a.size < size:
+            a = bufs[name] = np.empty(size)
+        return a[:size].reshape(shape)
 
     def _check_weights(self, weights):
         W = np.atleast_2d(np.asarray(weights, dtype=np.float64))
@@ -419,12 +302,14 @@ class MeshIK:
 
     # Per-frame vertex arrays are vertex-major (n, 3, T): the layout the solver takes as
     # right-hand sides (n, 3T), so no transposes between the kernels and the solves.
-    def _rhs(self, W):
-        """G^T A M(w) B over all vertices (n, 3, T) and sum_t a_t |M_t B_t|^2 (T,); and Y."""
-        Y = (W @ self._E).reshape(len(W), len(self.active_), 9)
-        s = W.sum(axis=1)
-        rhs, fwf = _blend_kernel(Y, self._tri, self._coef, self._area, self._g0, s)
-        return rhs, fwf + s * s * self._c_static, Y
+    def _rhs(self, W, want_state=False):
+        """G^T A M(w) B over all vertices (n, 3, T); and the blend state (ma, T, 12) if wanted."""
+        ma = len(self.active_)
+        St = self._buffer("St", (ma, len(W), 12)) if want_state else np.empty((1, 1, 12))
+        Yt = np.matmul(self._E2, W.T, out=self._buffer("Yt", (ma * 9, len(W)))).reshape(ma, 9, len(W))
+        rhs, _ = kern.blend_rhs(Yt, W.sum(axis=1), self._tri, self._coef, self._area, self._g0, St,
+                                want_state)
+        return rhs, St
 
     def _poisson(self, system, rhs, fixed_pos):
         """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
@@ -435,11 +320,6 @@ class MeshIK:
         x[system.free] = system.factor.solve(b).reshape(nf, 3, T)
         x[system.fixed] = fixed_pos
         return x
-
-    def _energy(self, x, rhs, fwf):
-        n = self.n_vertices
-        Lx = (self.L @ x.reshape(n, -1)).reshape(n, 3, -1)
-        return np.einsum("vct,vct->t", x, Lx - 2 * rhs) + fwf, Lx
 
     def _fixed_positions(self, W, D, base=None):
         """Fixed vertices (|C|, 3, T): ``base`` (T, |C|, 3) (default rest anchors) + sum_k w_k D_k."""
@@ -464,6 +344,10 @@ class MeshIK:
         -------
         (T, n, 3) float
         """
+        with _single_threaded_blas():
+            return self._blend(weights, chunk, threads)
+
+    def _blend(self, weights, chunk, threads):
         W = self._check_weights(weights)
         out = np.empty((len(W), self.n_vertices, 3))
         sysb = self._blend_system
@@ -483,7 +367,7 @@ class MeshIK:
             return out
         for i in starts:
             Wc = W[i:i + chunk]
-            rhs, _, _ = self._rhs(Wc)
+            rhs, _ = self._rhs(Wc)
             out[i:i + chunk] = self._poisson(sysb, rhs, self._fixed_positions(Wc, D)).transpose(2, 0, 1)
         return out
 
@@ -507,7 +391,9 @@ class MeshIK:
         ``x[control_ids] = targets`` (hard) and the anchors fixed; Gauss-Newton on ``w``,
         each step eliminating ``x`` through the factored system (a K x K Schur complement),
         with step halving when the energy would rise. A frame stops when its step satisfies
-        ``max|dw| <= tol * max(1, max|w|)``.
+        ``max|dw| <= tol * max(1, max|w|)``, or (after at least one step) when the next step
+        its model predicts is below ``PREDICTED_STOP`` times that bound; that saves the
+        evaluation of a step too small to matter (the result is the evaluated state).
 
         Parameters
         ----------
@@ -547,6 +433,12 @@ class MeshIK:
         -------
         MeshIKResult
         """
+        with _single_threaded_blas():
+            return self._solve(control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
+                               raise_on_failure, sequence, secant)
+
+    def _solve(self, control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
+               raise_on_failure, sequence, secant):
         n, K = self.n_vertices, self.n_examples
         if refresh is None:
             refresh = 10 if sequence else 5
@@ -619,42 +511,41 @@ class MeshIK:
                                    f"{int((~conv).sum())} of {T} frames; raise max_iter or tol")
         return MeshIKResult(W, points, iters, conv, energy, err)
 
-    def _state(self, system, W, base, D):
-        rhs, fwf, Y = self._rhs(W)
+    def _evaluate(self, system, W, base, D, fixed_ids):
+        """Energy (T,), negative half-gradient psi^T A e (T, K) and the mesh x (n, 3, T) at W."""
+        n = self.n_vertices
+        rhs, St = self._rhs(W, want_state=True)
         x = self._poisson(system, rhs, self._fixed_positions(W, D, base))
-        E, Lx = self._energy(x, rhs, fwf)
-        return rhs, Y, x, E, Lx
+        Z = self._buffer("Z", (len(self.active_), 9, len(W)))
+        E, Z = kern.residual(St, x, self._tri, self._g, self._area, Z)
+        grad = Z.reshape(-1, len(W)).T @ self._E2
+        Es, gs = kern.static_residual(x, W.sum(axis=1), self._s_tri, self._s_g, self._s_area, self._s_B)
+        # the fixed vertices move with w (anchors follow the linear blend): their residual force
+        gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids]
+        return E + Es, grad + gs[:, None] - np.einsum("kac,act->tk", D, gtwe_C), x
 
-    def _hessian(self, system, W, Y, D, LfCD, DLD, fixed_ids):
+    def _hessian(self, system, W, D, LfCD, DLD, fixed_ids):
         """Gauss-Newton K x K Schur complement psi^T A (I - P) psi for frames (t, K, K)."""
         K = self.n_examples
         free = system.free
-        Jw, gtwj, _ = _jacobian_kernel(Y, self._logs_k, self._P_k, self._tri, self._coef,
-                                       self._area, self.n_vertices)
-        gtwj += self._g0[None, :, :, None]
         nt = len(W)
+        Jw, gtwj, _ = kern.jacobian(W, self._Et, self._tri, self._coef, self._area, self.n_vertices)
+        gtwj += self._g0[:, :, None, None]  # (n, 3, K, t)
         jtwj = np.matmul(Jw.transpose(0, 2, 1), Jw) + self._c_static
         del Jw
         Dflat = D.transpose(1, 2, 0).reshape(-1, K)  # (|C|*3, K)
-        gC = gtwj[:, fixed_ids].reshape(nt, -1, K)
+        gC = gtwj[fixed_ids].reshape(-1, K, nt).transpose(2, 0, 1)  # (t, |C|*3, K)
         cross = np.matmul(Dflat.T[None], gC)
         psipsi = jtwj - cross - cross.transpose(0, 2, 1) + DLD
-        gf = gtwj[:, free].reshape(nt, -1, K)
+        gf = gtwj[free]
         del gtwj
-        gf -= LfCD.reshape(1, -1, K)
-        U = system.factor.solve(gf.transpose(1, 2, 0).reshape(len(free) * 3, -1)
-                                .reshape(len(free), 3 * K * nt))
-        U = U.reshape(len(free) * 3, K, nt).transpose(2, 0, 1)
-        H = psipsi - np.matmul(gf.transpose(0, 2, 1), U)
+        gf -= LfCD[:, :, :, None]
+        U = system.factor.solve(gf.reshape(len(free), 3 * K * nt))
+        gf = gf.reshape(-1, K, nt).transpose(2, 1, 0)  # (t, K, nf*3)
+        U = U.reshape(-1, K, nt).transpose(2, 0, 1)  # (t, nf*3, K)
+        H = psipsi - np.matmul(gf, U)
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return H + 1e-10 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(K)
-
-    def _gradient(self, W, Y, x, rhs, Lx, D, fixed_ids):
-        """psi^T A e for frames (t, K): the negative half-gradient of the energy in w."""
-        act = _gradient_kernel(Y, x, self._logs_k, self._P_k, self._tri, self._g, self._area)
-        static = np.einsum("vct,vc->t", x, self._g0) - W.sum(axis=1) * self._c_static
-        gtwe_C = Lx[fixed_ids] - rhs[fixed_ids]  # (|C|, 3, t)
-        return act + static[:, None] - np.einsum("kac,act->tk", D, gtwe_C)
 
     def _gauss_newton(self, system, W, base, D, LfCD, DLD, fixed_ids, tol, max_iter, refresh,
                       W_prev=None, H0=None, secant=False):
@@ -667,13 +558,14 @@ class MeshIK:
         T, K = W.shape
         iters = np.zeros(T, dtype=np.int64)
         conv = np.zeros(T, dtype=bool)
+        ev = lambda Wx, bx: self._evaluate(system, Wx, bx, D, fixed_ids)  # noqa: E731
         if W_prev is None:
-            rhs, Y, x, E, Lx = self._state(system, W, base, D)
+            E, grad, x = ev(W, base)
         else:  # start from whichever of W and W_prev has the lower energy
             Wc = np.concatenate([W, W_prev])
-            rhs, Y, x, E, Lx = self._state(system, Wc, np.concatenate([base, base]), D)
+            E, grad, x = ev(Wc, np.concatenate([base, base]))
             pick = np.where(E[T:] < E[:T], np.arange(T, 2 * T), np.arange(T))
-            W, rhs, Y, x, E, Lx = Wc[pick], rhs[:, :, pick], Y[pick], x[:, :, pick], E[pick], Lx[:, :, pick]
+            W, E, grad, x = Wc[pick], E[pick], grad[pick], x[:, :, pick]
         H = np.zeros((T, K, K)) if H0 is None else np.array(H0, dtype=np.float64)
         stale = np.full(T, H0 is None)  # frames whose Schur complement must be recomputed
         s_last, g_last = np.zeros((T, K)), np.zeros((T, K))
@@ -686,20 +578,28 @@ class MeshIK:
                 stale[todo] = True
             redo = todo[stale[todo]]
             if len(redo):
-                H[redo] = self._hessian(system, W[redo], Y[redo], D, LfCD, DLD, fixed_ids)
+                H[redo] = self._hessian(system, W[redo], D, LfCD, DLD, fixed_ids)
                 stale[redo] = False
-            grad = self._gradient(W[todo], Y[todo], x[:, :, todo], rhs[:, :, todo], Lx[:, :, todo], D,
-                                  fixed_ids)
+            g = grad[todo]
             if secant:
                 upd = np.nonzero(have_pair[todo])[0]
                 if len(upd):
-                    H[todo[upd]] = _bfgs(H[todo[upd]], s_last[todo[upd]], g_last[todo[upd]] - grad[upd])
-            step = np.linalg.solve(H[todo], grad[..., None])[..., 0]
+                    H[todo[upd]] = _bfgs(H[todo[upd]], s_last[todo[upd]], g_last[todo[upd]] - g[upd])
+            step = np.linalg.solve(H[todo], g[..., None])[..., 0]
+            # a frame whose next step would already be well inside the tolerance stops here,
+            # at the state it has evaluated (the step it would take is not worth an evaluation)
+            done = (iters[todo] > 0) & (np.abs(step).max(axis=1) <= PREDICTED_STOP * tol * np.maximum(
+                1, np.abs(W[todo]).max(axis=1)))
+            if done.any():
+                conv[todo[done]] = True
+                todo, step, g = todo[~done], step[~done], g[~done]
+                if len(todo) == 0:
+                    break
             # step halving where the energy would rise
             nt = len(todo)
             alpha = np.ones(nt)
             Wn = W[todo] + step
-            rn, Yn, xn, En, Lxn = self._state(system, Wn, base[todo], D)
+            En, gn, xn = ev(Wn, base[todo])
             for _half in range(12):
                 worse = np.nonzero(En > E[todo] * (1 + 1e-12))[0]
                 if len(worse) == 0:
@@ -707,21 +607,16 @@ class MeshIK:
                 if _half == 11:  # no descent along this step: keep the current state
                     alpha[worse] = 0.0
                     Wn[worse] = W[todo[worse]]
-                    rn[:, :, worse], Yn[worse] = rhs[:, :, todo[worse]], Y[todo[worse]]
+                    En[worse], gn[worse] = E[todo[worse]], grad[todo[worse]]
                     xn[:, :, worse] = x[:, :, todo[worse]]
-                    En[worse] = E[todo[worse]]
-                    Lxn[:, :, worse] = Lx[:, :, todo[worse]]
                     break
                 alpha[worse] *= 0.5
                 Wn[worse] = W[todo[worse]] + alpha[worse, None] * step[worse]
-                r2, Y2, x2, E2, L2 = self._state(system, Wn[worse], base[todo[worse]], D)
-                rn[:, :, worse], Yn[worse], xn[:, :, worse], En[worse] = r2, Y2, x2, E2
-                Lxn[:, :, worse] = L2
-            W[todo], E[todo], Y[todo] = Wn, En, Yn
-            x[:, :, todo], rhs[:, :, todo] = xn, rn
-            Lx[:, :, todo] = Lxn
+                En[worse], gn[worse], xn[:, :, worse] = ev(Wn[worse], base[todo[worse]])
+            W[todo], E[todo], grad[todo] = Wn, En, gn
+            x[:, :, todo] = xn
             iters[todo] += 1
-            s_last[todo], g_last[todo], have_pair[todo] = alpha[:, None] * step, grad, alpha > 0
+            s_last[todo], g_last[todo], have_pair[todo] = alpha[:, None] * step, g, alpha > 0
             stale[todo[alpha < 1]] = True  # a shortened step: the reused model was poor
             small = np.abs(alpha[:, None] * step).max(axis=1) <= tol * np.maximum(1, np.abs(Wn).max(axis=1))
             conv[todo[small]] = True

@@ -6,7 +6,8 @@ from numpy.testing import assert_allclose
 
 from lipsync import deformation as dg
 from lipsync.errors import InputError
-from lipsync.meshik import MeshIK, _bfgs, _jacobian_kernel
+from lipsync import meshik_kernels as kern
+from lipsync.meshik import MeshIK, _bfgs
 
 
 # -- synthetic meshes ---------------------------------------------------------------------
@@ -142,13 +143,11 @@ def test_blend_jacobian_matches_finite_differences():
     # the fused kernel used by MeshIK.solve agrees with the numpy reference
     B = np.linalg.qr(rng.normal(size=(m, 3, 2)))[0]
     P = S @ B
-    Y = np.concatenate([np.einsum("tk,kmi->tmi", w, logs),
-                        np.einsum("tk,kmij->tmij", w, P).reshape(5, m, 6)], axis=2)
+    Et = np.ascontiguousarray(np.concatenate([logs, P.reshape(K, m, 6)], axis=2).transpose(1, 0, 2))
     tri = np.arange(3 * m).reshape(m, 3)
     coef = rng.normal(size=(m, 2, 3))
     area = rng.uniform(0.5, 2, m)
-    Jw, gtwj, jtwf = _jacobian_kernel(Y, np.ascontiguousarray(logs.transpose(1, 2, 0)),
-                                      np.ascontiguousarray(P.transpose(1, 2, 3, 0)), tri, coef, area, 3 * m)
+    Jw, gtwj, jtwf = kern.jacobian(w, Et, tri, coef, area, 3 * m)
     ref = np.einsum("tmkij,mjl->tmilk", dM, B) * np.sqrt(area)[None, :, None, None, None]
     assert_allclose(Jw, ref.reshape(5, m * 6, K), atol=1e-12)
     jtwf_ref = np.einsum("tmkil,tmil,m->tk", np.einsum("tmkij,mjl->tmkil", dM, B), M @ B, area)

@@ -12,10 +12,12 @@ times and the load average are recorded too (the machine is shared).
 
 MeshIK runs three ways on the same targets: the fast default (``sequence=True``: frames in
 segments, warm start from the previous frame, reused and BFGS-updated Schur complement), the
-reference path (``sequence=False, secant=False``: every frame on its own, the previous
-implementation) and a tight reference (reference path with ``tol=1e-9``) on the first
+reference path (``sequence=False, secant=False``: every frame on its own, the older
+implementation's path) and a tight reference (reference path with ``tol=1e-9``) on the first
 ``--reference-frames`` frames; the weight and mesh differences to the tight reference say how
-well each converged.
+well each converged. ``meshik_per_frame_counts``: Poisson right-hand-side columns, Schur
+complements and frame evaluations (energy + gradient + mesh at one ``w``) per frame; an
+evaluation costs two passes over the active triangles and a 3-column solve.
 """
 
 import argparse
@@ -90,11 +92,11 @@ def _profile(fn, top=10):
 
 
 def _solver_counts(fn):
-    """Run fn counting Poisson right-hand-side columns and Schur complements; returns the counts."""
+    """Run fn counting Poisson right-hand-side columns, Schur complements and frame evaluations."""
     from lipsync import meshik
 
-    counts = {"solver_columns": 0, "schur_complements": 0}
-    solve, hessian = meshik._Factor.solve, meshik.MeshIK._hessian
+    counts = {"solver_columns": 0, "schur_complements": 0, "evaluations": 0}
+    solve, hessian, evaluate = meshik._Factor.solve, meshik.MeshIK._hessian, meshik.MeshIK._evaluate
 
     def counting_solve(self, b):
         counts["solver_columns"] += 1 if b.ndim == 1 else b.shape[1]
@@ -104,11 +106,16 @@ def _solver_counts(fn):
         counts["schur_complements"] += len(W)
         return hessian(self, system, W, *args)
 
+    def counting_evaluate(self, system, W, *args):
+        counts["evaluations"] += len(W)
+        return evaluate(self, system, W, *args)
+
     meshik._Factor.solve, meshik.MeshIK._hessian = counting_solve, counting_hessian
+    meshik.MeshIK._evaluate = counting_evaluate
     try:
         fn()
     finally:
-        meshik._Factor.solve, meshik.MeshIK._hessian = solve, hessian
+        meshik._Factor.solve, meshik.MeshIK._hessian, meshik.MeshIK._evaluate = solve, hessian, evaluate
     return counts
 
 

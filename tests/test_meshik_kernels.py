@@ -1,0 +1,145 @@
+"""Tests for lipsync.meshik_kernels and MeshIK's fused evaluation (energy, gradient) on small meshes."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from lipsync import deformation as dg
+from lipsync import meshik_kernels as kern
+from lipsync.meshik import MeshIK
+from test_meshik import grid, random_rotations
+
+
+def test_rodrigues_series_and_trig_branches_agree_with_closed_forms():
+    t = np.concatenate([[0.0, 1e-8, 1e-4, 0.1], np.linspace(0.3, np.sqrt(kern.SERIES_T2), 50),
+                        np.sqrt(kern.SERIES_T2) * (1 + np.array([1e-12, 1e-6])), [1.0, 2.0, 3.1]])
+    got = np.array([kern.rodrigues(v * v) for v in t])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b, c = dg._rodrigues_coefficients(t)
+    # the closed forms lose digits to cancellation for small t: compare there with high-order series
+    ref = np.stack([a, b, c], axis=1)
+    big = t > 0.05
+    assert_allclose(got[big], ref[big], rtol=2e-14)
+    t2 = t[~big] ** 2
+    series = np.stack([1 - t2 / 6 + t2 ** 2 / 120, 0.5 - t2 / 24 + t2 ** 2 / 720,
+                       1 / 6 - t2 / 120 + t2 ** 2 / 5040], axis=1)
+    assert_allclose(got[~big], series, rtol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def random_blend():
+    """Random examples with rotations up to 3 rad (both Rodrigues branches), random mesh data."""
+    rng = np.random.default_rng(11)
+    K, m, n, T = 5, 40, 60, 7
+    logs = random_rotations(rng, K * m, rng.uniform(0, 3.0, K * m)).reshape(K, m, 3)
+    A = rng.normal(size=(K, m, 3, 3))
+    S = np.eye(3) + 0.3 * (A + A.transpose(0, 1, 3, 2))
+    B = np.linalg.qr(rng.normal(size=(m, 3, 2)))[0]
+    P = S @ B
+    Et = np.ascontiguousarray(np.concatenate([logs, P.reshape(K, m, 6)], axis=2).transpose(1, 0, 2))
+    W = rng.uniform(-0.2, 0.8, size=(T, K))
+    tri = np.stack([rng.choice(n, 3, replace=False) for _ in range(m)])
+    g = rng.normal(size=(m, 2, 3))
+    area = rng.uniform(0.5, 2.0, m)
+    M = dg.nonlinear_blend(W, logs, S) @ B  # (T, m, 3, 2)
+    return dict(logs=logs, S=S, B=B, Et=Et, W=W, tri=tri, g=g, area=area, M=M, n=n)
+
+
+def test_blend_rhs_matches_numpy_reference(random_blend):
+    d = random_blend
+    W, Et, tri, g, area, M, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["M"], d["n"]
+    T, ma = len(W), len(Et)
+    coef = g * area[:, None, None]
+    g0 = np.random.default_rng(12).normal(size=(n, 3))
+    Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, W.shape[1]) @ W.T).reshape(ma, 9, T)
+    St = np.empty((ma, T, 12))
+    rhs, fwf = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, St, True)
+    ref = np.einsum("v c, t -> v c t", g0, W.sum(1))
+    for t in range(ma):
+        for l in range(3):
+            ref[tri[t, l]] += np.einsum("j,fcj->cf", coef[t, :, l], M[:, t])
+    assert_allclose(rhs, ref, rtol=1e-12, atol=1e-12)
+    assert_allclose(fwf, np.einsum("t,ftcj,ftcj->f", area, M, M), rtol=1e-12)
+    assert_allclose(St[:, :, 6:].reshape(ma, T, 3, 2).transpose(1, 0, 2, 3), M, atol=1e-12)
+    # without the state, the same right-hand sides
+    rhs2, _ = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, np.empty((1, 1, 12)), False)
+    assert np.array_equal(rhs2, rhs)
+
+
+def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
+    d = random_blend
+    W, Et, tri, g, area, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["n"]
+    T, ma, K = len(W), len(Et), W.shape[1]
+    rng = np.random.default_rng(13)
+    x = rng.normal(size=(n, 3, T))
+    Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K) @ W.T).reshape(ma, 9, T)
+    St = np.empty((ma, T, 12))
+    kern.blend_rhs(Yt, W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True)
+    E, Z = kern.residual(St, x, tri, g, area, np.empty((ma, 9, T)))
+    grad = Z.reshape(-1, T).T @ Et.transpose(0, 2, 1).reshape(-1, K)
+    Dx = np.einsum("mjl,mlcf->fmcj", g, x[tri])  # (T, m, 3, 2)
+    M, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
+    MB, dMB = M @ d["B"], np.einsum("tmkij,mjl->tmkil", dM, d["B"])
+    res = Dx - MB
+    assert_allclose(E, np.einsum("m,fmcj,fmcj->f", area, res, res), rtol=1e-12)
+    assert_allclose(grad, np.einsum("m,fmkcj,fmcj->fk", area, dMB, res), rtol=1e-10, atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def moving_anchor():
+    """Grid whose examples also move the anchor (so the anchor terms of the gradient count)."""
+    V, F = grid(7, 6, seed=3)
+    rng = np.random.default_rng(14)
+    X = [V]
+    for k in range(3):
+        A = np.eye(3) + 0.25 * rng.normal(size=(3, 3))
+        X.append(V @ A.T + 0.2 * np.sin(V[:, [1, 2, 0]] * (k + 1)) + rng.normal(size=3))
+    return MeshIK(V, F, np.stack(X), anchors=[0, 20])
+
+
+def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anchor):
+    mk = moving_anchor
+    n, K = mk.n_vertices, mk.n_examples
+    rng = np.random.default_rng(15)
+    controls = np.array([5, 17, 33])
+    anchors = np.setdiff1d(mk.anchors_, controls)
+    fixed = np.concatenate([anchors, controls])
+    system = mk._system(fixed)
+    D = np.zeros((K, len(fixed), 3))
+    D[:, :len(anchors)] = mk._anchor_delta(anchors)
+    targets = rng.normal(size=(1, len(controls), 3))
+    base = np.concatenate([mk.rest_V[anchors][None], targets], axis=1)
+    W = rng.uniform(0, 0.6, size=(1, K))
+    E, grad, x = mk._evaluate(system, W, base, D, fixed)
+    # the energy as the quadratic form x^T L x - 2 x^T r + sum a |F|^2 (over all triangles)
+    rhs, _ = mk._rhs(W)
+    M = dg.nonlinear_blend(W, mk.logs_, mk.stretch_)[0] @ mk.B[mk.active_]
+    F_all = np.broadcast_to(W.sum() * mk.B, mk.B.shape).copy()
+    F_all[mk.active_] = M
+    fwf = np.einsum("m,mcj,mcj->", mk.tri_weight, F_all, F_all)
+    X0 = x[:, :, 0]
+    assert_allclose(E[0], np.sum(X0 * (mk.L @ X0)) - 2 * np.sum(X0 * rhs[:, :, 0]) + fwf, rtol=1e-10)
+    # the gradient: minus half the derivative of the eliminated energy E(w)
+    h = 1e-6
+    fd = np.empty(K)
+    for k in range(K):
+        e = np.zeros((1, K))
+        e[0, k] = h
+        fd[k] = (mk._evaluate(system, W + e, base, D, fixed)[0][0]
+                 - mk._evaluate(system, W - e, base, D, fixed)[0][0]) / (2 * h)
+    assert_allclose(-2 * grad[0], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+
+
+
+def test_default_tolerance_lands_within_tolerance_of_tight_solution(moving_anchor):
+    mk = moving_anchor
+    rng = np.random.default_rng(16)
+    w = np.clip(0.3 + 0.2 * rng.normal(size=(6, mk.n_examples)), 0, None)
+    controls = np.array([5, 17, 33, 40])
+    targets = mk.blend(w)[:, controls] + 0.01 * rng.normal(size=(6, 4, 3))  # not reachable exactly
+    tight = mk.solve(controls, targets, tol=1e-12, max_iter=200, sequence=False, secant=False)
+    fast = mk.solve(controls, targets)
+    assert tight.converged.all() and fast.converged.all()
+    assert np.abs(fast.weights - tight.weights).max() <= 1e-4
+    assert np.all(fast.energy >= tight.energy * (1 - 1e-12))
+    assert_allclose(fast.energy, tight.energy, rtol=1e-6)
