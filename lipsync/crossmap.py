@@ -92,6 +92,59 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
     return out
 
 
+_WORKER = {}
+
+
+def _init_worker(sculpts_path):
+    from lipsync.sculpts import load_sculpts
+
+    _WORKER["sculpts"] = load_sculpts(sculpts_path)
+    _WORKER["ik"] = build_meshik(_WORKER["sculpts"])
+
+
+def _crossmap_in_worker(nnls_weights, tol, max_iter):
+    return crossmap_weights(_WORKER["ik"], _WORKER["sculpts"], nnls_weights, tol=tol, max_iter=max_iter)
+
+
+def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
+    """:func:`crossmap_weights` for many clips, in ``n_jobs`` processes.
+
+    MeshIK's sparse solves hold the GIL, so frames are shared out over processes, each of
+    which builds its own MeshIK (a few seconds on a 27k-vertex head) and maps whole clips.
+
+    Parameters
+    ----------
+    sculpts_path : str or os.PathLike
+        The character's sculpts NPZ (:func:`lipsync.sculpts.save_sculpts`).
+    clip_weights : sequence of (T_c, K) float
+        NNLS weights of each clip; rows of NaN mark invalid frames.
+    n_jobs : int
+        Processes; 1 maps in this process.
+    tol, max_iter
+        As for :func:`crossmap_weights`.
+
+    Returns
+    -------
+    list of dict
+        One :func:`crossmap_weights` result per clip, in the order given.
+    """
+    if n_jobs <= 1 or len(clip_weights) < 2:
+        _init_worker(sculpts_path)
+        try:
+            return [_crossmap_in_worker(W, tol, max_iter) for W in clip_weights]
+        finally:
+            _WORKER.clear()
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn, not fork: the parent may hold numba/OpenMP threads, which do not survive a fork
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=int(n_jobs), mp_context=context, initializer=_init_worker,
+                             initargs=(str(sculpts_path),)) as pool:
+        futures = [pool.submit(_crossmap_in_worker, np.asarray(W, dtype=float), tol, max_iter) for W in clip_weights]
+        return [f.result() for f in futures]
+
+
 def crossmap_table(times, result):
     """The cross-mapping TSV table (module docstring) as a pandas DataFrame."""
     import pandas as pd

@@ -33,6 +33,8 @@ CACHED_RULES = ("extract_frames", "align_phonemes", "keyshapes", "crossmap", "ph
                 "evaluate")
 #: Rules defined once per batch of utterances (``<kind>_<batch>[__<character>]``).
 BATCH_RULES = ("align_utterances", "animate", "preview")
+#: Rules defined once per batch of training clips (``<kind>_<batch>``).
+CLIP_BATCH_RULES = ("extract_frames", "align_phonemes")
 #: Utterances per batch in the fixture's config: its two utterances share one batch, and an
 #: utterance appended as ``line_extra`` starts a batch of its own (lipsync.batches).
 BATCH_SIZE = 2
@@ -99,7 +101,7 @@ _STATS_ROW = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s+(\d+)\s*$")
 
 def rule_kind(name):
     """The rule a job belongs to, with the batch and character of batch rules left out."""
-    for kind in BATCH_RULES:
+    for kind in BATCH_RULES + CLIP_BATCH_RULES:
         if name.startswith(kind + "_"):
             return kind
     return name

@@ -59,7 +59,12 @@ def test_extract_frames_outputs(two_clip_run):
             assert frames["mouth_crop"].shape == (T, 48, 96)
             assert frames["valid"].mean() > 0.95
         assert (work / "results" / "frames" / f"{clip}.wav").stat().st_size > 16000 * 2 * 2
-        assert (work / "results" / "logs" / "extract_frames" / f"{clip}.log").is_file()
+    # one job per content-defined batch of clips, logging every clip
+    from lipsync.batches import batch_items
+
+    for batch, members in batch_items(clips, 20).items():
+        text = (work / "results" / "logs" / "extract_frames" / f"{batch}.log").read_text()
+        assert all(clip in text for clip in members)
 
 
 def test_align_phonemes_outputs(two_clip_run):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pipeline_fixture import CHARACTER, job_counts, pipeline_run, rule_kind  # noqa: F401
+from pipeline_fixture import BATCH_RULES, CHARACTER, job_counts, pipeline_run, rule_kind  # noqa: F401
 
 FPS = 30.0  # synthesis.fps default
 DEMO_FPS = 25.0
@@ -54,7 +54,7 @@ def test_utterances_ran_as_one_batch(pipeline_run):
     # the fixture's two utterances share a batch: one job per batch rule, one log each
     ran = [line.strip().split()[-1].rstrip(":") for line in pipeline_run.stdout.splitlines()
            if re.match(r"^(local)?rule \w+:$", line.strip())]
-    batch_jobs = sorted(rule for rule in ran if rule_kind(rule) != rule)
+    batch_jobs = sorted(rule for rule in ran if rule_kind(rule) in BATCH_RULES)
     batch = "line_text"
     assert batch_jobs == sorted([f"align_utterances_{batch}", f"animate_{batch}__{CHARACTER}",
                                  f"preview_{batch}__{CHARACTER}"]), batch_jobs
@@ -65,6 +65,11 @@ def test_utterances_ran_as_one_batch(pipeline_run):
     animated = read_manifest(pipeline_run.results / "manifests" / "animate" / CHARACTER / f"{batch}.tsv")
     assert list(aligned) == list(animated) == list(pipeline_run.utterances)
     assert animated["line_text"]["usd"].endswith(f"usd/{CHARACTER}/line_text.usdc")
+    # the jobs that are not cached write Snakemake benchmark files (wall time, memory)
+    for bench in (f"align_utterances/{batch}", f"animate/{CHARACTER}/{batch}", f"preview/{CHARACTER}/{batch}",
+                  f"sculpt/{CHARACTER}", "fit_weights", "report"):
+        header, row = (pipeline_run.results / "benchmarks" / f"{bench}.tsv").read_text().splitlines()[:2]
+        assert header.split("\t")[0] == "s" and float(row.split("\t")[0]) > 0, bench
     logs = pipeline_run.results / "logs"
     text = (logs / "animate" / CHARACTER / f"{batch}.log").read_text()
     assert all(utt in text for utt in pipeline_run.utterances), text

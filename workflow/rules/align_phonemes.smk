@@ -1,28 +1,31 @@
-def _alignment_input(wildcards):
-    clip = TRAINING[wildcards.clip]
-    inputs = {
-        "wav": f"{RESULTS}/frames/{wildcards.clip}.wav",
-        "frames": f"{RESULTS}/frames/{wildcards.clip}.npz",
-    }
-    if clip.alignment is not None:
-        inputs["alignment"] = str(clip.alignment)
-    return inputs
+def alignment_textgrid(clip):
+    return f"{RESULTS}/alignment/{clip}.TextGrid"
 
 
-rule align_phonemes:
-    """Per clip: words and phones (TextGrid) and the phone at every video frame."""
-    input:
-        unpack(_alignment_input),
-    output:
-        textgrid=f"{RESULTS}/alignment/{{clip}}.TextGrid",
-        labels=f"{RESULTS}/alignment/{{clip}}.labels.tsv",
-    cache: True
-    params:
-        # Snakemake's cache hash leaves wildcards out (see extract_frames)
-        clip="{clip}",
-        code=code_hash("align_phonemes"),
-        transcript=lambda wc: TRAINING[wc.clip].transcript,
-    log:
-        f"{RESULTS}/logs/align_phonemes/{{clip}}.log",
-    script:
-        "../scripts/align_phonemes.py"
+def alignment_labels(clip):
+    return f"{RESULTS}/alignment/{clip}.labels.tsv"
+
+
+for _batch, _clips in CLIP_BATCHES.items():
+
+    rule:
+        """A batch of clips: words and phones (TextGrid) and the phone at every video frame
+        of each (forced alignment of the transcript, or the given alignment)."""
+        name:
+            f"align_phonemes_{_batch}"
+        input:
+            frames=frames_manifest(_batch),
+            alignments=[str(TRAINING[c].alignment) for c in _clips if TRAINING[c].alignment is not None],
+        output:
+            **{f"textgrid_{k}": alignment_textgrid(c) for k, c in enumerate(_clips)},
+            **{f"labels_{k}": alignment_labels(c) for k, c in enumerate(_clips)},
+        cache: True
+        params:
+            clips=_clips,
+            code=code_hash("align_phonemes"),
+            transcripts=[TRAINING[c].transcript for c in _clips],
+            alignments=[None if TRAINING[c].alignment is None else str(TRAINING[c].alignment) for c in _clips],
+        log:
+            f"{RESULTS}/logs/align_phonemes/{_batch}.log",
+        script:
+            "../scripts/align_phonemes.py"

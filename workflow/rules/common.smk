@@ -2,6 +2,7 @@
 
 import pandas as pd
 
+from lipsync.batches import batch_items, batch_name
 from lipsync.provenance import source_hash
 from lipsync.sheets import TrainingClip, read_training_sheet
 
@@ -11,25 +12,25 @@ RESULTS = config["results"]
 # so that a library change reruns exactly the rules that use it.
 RULE_MODULES = {
     "demo": ("demo", "tts", "arpabet", "audio", "alignment", "atomic"),
-    "extract_frames": ("video", "tracking", "landmarks", "audio", "atomic"),
-    "align_phonemes": ("alignment", "arpabet", "audio", "atomic"),
+    "extract_frames": ("video", "tracking", "landmarks", "audio", "batches", "atomic"),
+    "align_phonemes": ("alignment", "arpabet", "audio", "batches", "atomic"),
     "keyshapes": ("keyshapes", "features", "blendfit", "contact_sheet", "landmarks", "atomic"),
-    "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "atomic"),
+    "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "batches", "atomic"),
     "sculpt": (
         "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
         "landmarks", "keyshapes", "features", "data", "atomic",
     ),
-    "crossmap": ("crossmap", "sculpts", "meshik", "deformation", "meshes", "blendfit", "atomic"),
+    "crossmap": ("crossmap", "sculpts", "meshik", "meshik_kernels", "deformation", "meshes", "blendfit", "atomic"),
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
     "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "batches", "atomic"),
     "animate": (
-        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "deformation",
+        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "meshik_kernels", "deformation",
         "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
     ),
     "preview": ("render", "preview", "usd_export", "sculpts", "meshes", "batches", "atomic"),
     "evaluate": (
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
-        "keyshapes", "features", "meshik", "deformation", "meshes", "atomic",
+        "keyshapes", "features", "meshik", "meshik_kernels", "deformation", "meshes", "atomic",
     ),
     "report": ("report", "alignment", "arpabet", "atomic"),
 }
@@ -76,8 +77,21 @@ TRAINING = _training_clips()
 CLIPS = list(TRAINING)
 
 
-def clip_video(wildcards):
-    return str(TRAINING[wildcards.clip].video)
+# Per-clip work (tracking, alignment) runs in content-defined batches of clips, as the
+# utterances do (see utterances.smk and lipsync.batches).
+CLIP_BATCHES = batch_items(CLIPS, config["training"]["batch_size"])
+
+
+def frames_npz(clip):
+    return f"{RESULTS}/frames/{clip}.npz"
+
+
+def frames_wav(clip):
+    return f"{RESULTS}/frames/{clip}.wav"
+
+
+def frames_manifest(batch):
+    return f"{RESULTS}/manifests/frames/{batch}.tsv"
 
 
 wildcard_constraints:
@@ -100,7 +114,6 @@ wildcard_constraints:
 
 
 # ---------------------------------------------------------------- utterances
-from lipsync.batches import batch_items, batch_name
 from lipsync.sheets import Utterance, read_utterance_sheet
 
 

@@ -1,17 +1,25 @@
-rule extract_frames:
-    """Per clip: face landmarks, head pose, canonical landmarks, mouth crops; 16 kHz audio."""
-    input:
-        video=clip_video,
-    output:
-        multiext(f"{RESULTS}/frames/{{clip}}", frames=".npz", wav=".wav"),
-    cache: True
-    params:
-        # Snakemake's cache hash leaves wildcards out: without this, every clip whose inputs
-        # come from one upstream job (e.g. the demo corpus) would share one cache entry
-        clip="{clip}",
-        code=code_hash("extract_frames"),
-        tracking=settings("tracking"),
-    log:
-        f"{RESULTS}/logs/extract_frames/{{clip}}.log",
-    script:
-        "../scripts/extract_frames.py"
+# Every output of the batch rules below is named, one name per file: the between-workflow
+# cache stores rules with several outputs only when each is named (or all are one multiext).
+
+for _batch, _clips in CLIP_BATCHES.items():
+
+    rule:
+        """A batch of clips: face landmarks, head pose, canonical landmarks, mouth crops
+        (frame NPZ) and 16 kHz audio of each, and the batch manifest."""
+        name:
+            f"extract_frames_{_batch}"
+        input:
+            videos=[str(TRAINING[c].video) for c in _clips],
+        output:
+            manifest=frames_manifest(_batch),
+            **{f"frames_{k}": frames_npz(c) for k, c in enumerate(_clips)},
+            **{f"wav_{k}": frames_wav(c) for k, c in enumerate(_clips)},
+        cache: True
+        params:
+            clips=_clips,
+            code=code_hash("extract_frames"),
+            tracking=settings("tracking"),
+        log:
+            f"{RESULTS}/logs/extract_frames/{_batch}.log",
+        script:
+            "../scripts/extract_frames.py"

@@ -20,9 +20,10 @@ rule keyshapes:
 
 rule fit_weights:
     """Training set: NNLS blend weights of every frame over the key-shapes (Eq. 1), one TSV
-    per clip. One job for all clips: the fit is ~0.1 ms a frame, far less than a job's start."""
+    per clip. One job for all clips: the fit is ~0.1 ms a frame, far less than a job's start.
+    The frames come through the batch manifests (lipsync.batches)."""
     input:
-        frames=expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
+        frames=[frames_manifest(b) for b in CLIP_BATCHES],
         keyshapes=rules.keyshapes.output.keyshapes,
     output:
         weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),

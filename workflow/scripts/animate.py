@@ -2,6 +2,7 @@
 model -> weight trajectory (Eq. 2) -> animated USD mesh with the audio, and the weight exports."""
 
 import json
+import time
 
 import numpy as np
 
@@ -35,7 +36,9 @@ with logged(snakemake.log[0]) as log:
         weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)
         save_npz(out.trajectories[k], weights=weights, fps=np.asarray(fps), lam=np.asarray(lam),
                  time=np.arange(len(weights)) / fps, duration=np.asarray(alignment.duration))
+        start = time.perf_counter()
         points = ik.blend(weights)
+        blended = time.perf_counter()
         write_animated_mesh(
             out.usd[k], points, sculpts["face_vertex_counts"], sculpts["face_vertex_indices"], fps,
             rest_points=sculpts["rest"], blendshapes=blendshapes, weights=weights if blendshapes else None,
@@ -43,6 +46,7 @@ with logged(snakemake.log[0]) as log:
             custom_data={"utterance": utt, "text": params.texts[k], "character": str(sculpts["name"]),
                          "toolVersion": __version__, **hashes},
         )
+        written = time.perf_counter()
         if "weights_csv" in out.keys():
             write_weights_csv(out.weights_csv[k], weights, names, fps)
             write_weights_json(out.weights_json[k], weights, names, fps)
@@ -51,5 +55,7 @@ with logged(snakemake.log[0]) as log:
                 out.arkit_csv[k], weights, sculpts["weights"], [str(n) for n in sculpts["weight_names"]], fps,
                 neutral_index=int(sculpts["neutral_index"]), source=utt,
             )
-        log.info("%s: %d frames at %g fps, lambda %g, %d points", utt, len(weights), fps, lam, points.shape[1])
+        log.info("%s: %d frames at %g fps, lambda %g, %d points; blend %.1f ms, USD write %.1f ms a frame",
+                 utt, len(weights), fps, lam, points.shape[1], 1e3 * (blended - start) / len(weights),
+                 1e3 * (written - blended) / len(weights))
     write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories})
