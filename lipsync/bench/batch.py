@@ -73,6 +73,13 @@ def write_sheet(path, n, grid_dir):
     Path(path).write_text("\n".join(lines) + "\n")
 
 
+def _default_batch_size():
+    import yaml
+
+    schema = yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    return schema["properties"]["utterances"]["properties"]["batch_size"]["default"]
+
+
 def _config(path, sheet, preview, batch_size):
     text = f"utterances: {{sheet: '{sheet}'" + (f", batch_size: {batch_size}" if batch_size else "") + "}\n"
     text += f"preview: {{enabled: {'true' if preview else 'false'}}}\n"
@@ -127,9 +134,12 @@ def main(argv=None):
             _config(dag_config, dag_sheet, preview=True, batch_size=args.batch_size)
             times = []
             for _ in range(3):
-                seconds, out = _snakemake(work, "-n", config=dag_config, cores=args.cores)
+                seconds, _ = _snakemake(work, "-n", "-q", config=dag_config, cores=args.cores)
                 times.append(seconds)
-            result["dag"] = {"utterances": args.dag, "wall_s_median_of_3": sorted(times)[1], "wall_s": times,
-                             "jobs": _jobs(out), "goal_s": 30.0,
-                             "note": "snakemake -n on the whole workflow, interpreter start included"}
+            from lipsync.batches import batch_items
+
+            batches = batch_items([f"line_{k:05d}" for k in range(args.dag)], args.batch_size or _default_batch_size())
+            result["dag"] = {"utterances": args.dag, "batches": len(batches), "wall_s_median_of_3": sorted(times)[1],
+                             "wall_s": times, "goal_s": 30.0,
+                             "note": "snakemake -n -q on the whole workflow (previews on), interpreter start included"}
     return result
