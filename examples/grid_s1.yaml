@@ -8,6 +8,10 @@ tracking:
   # four source clips have 10-12 grey or garbled frames at the start (13-16 %); those
   # frames are left out (invalid), the rest of the clip is used
   max_invalid_share: 0.2
+keyshapes:
+  # config.yaml's value (7) is tuned for the small demo corpus; on these 15,000 frames the
+  # library default gives about 20 key-shapes (63 with 7)
+  preference_factor: 30
 characters: [performer, characters/ict_facekit]
 utterances:
   sheet: grid_utterances.tsv     # the 20 held-out clips' audio and transcripts

@@ -510,20 +510,36 @@ def compare_file(new, old, ctx):
 # ------------------------------------------------------------------ the tests
 
 
+def _job_block(output, rule):
+    """The fields (``input``, ``output``, ...) of the job block Snakemake printed for ``rule``."""
+    lines = output.splitlines()
+    start = next((i for i, line in enumerate(lines) if re.match(rf"^(local)?rule {re.escape(rule)}:\s*$", line)),
+                 None)
+    assert start is not None, f"no job of {rule} in the output:\n{output[-3000:]}"
+    fields = {}
+    for line in lines[start + 1:]:
+        match = re.match(r"^    (\w+): (.*)$", line)
+        if not match:
+            break
+        fields[match.group(1)] = [v.strip() for v in match.group(2).split(", ")]
+    return fields
+
+
 def test_every_rule_of_the_run_has_a_rule_test(jobs):
     kinds = {rule_kind(job.rule) for job in jobs}
     assert kinds == set(RULES), f"rules without a test: {kinds - set(RULES)}; tested, not run: {set(RULES) - kinds}"
 
 
 def test_jobs_come_from_snakemakes_records(pipeline_run, jobs):
-    # one job per rule name here; its outputs are the files Snakemake recorded, all present
-    by_rule = {}
+    # every recorded job ran in the fixture run (its log shows the job) and left its outputs
+    ran = set(re.findall(r"^\s*(?:local)?rule (\w+):\s*$", pipeline_run.stdout, re.M))
     for job in jobs:
-        by_rule.setdefault(job.rule, []).append(job)
+        assert job.rule in ran, job.rule
         for out in job.outputs:
             assert (pipeline_run.work / out).exists(), out
-    assert all(len(v) == 1 for v in by_rule.values()), {k: len(v) for k, v in by_rule.items() if len(v) > 1}
+    # the records of one job's outputs are grouped into one job
     assert job_of_kind(jobs, "report").outputs == ("results/report.html",)
+    assert len(job_of_kind(jobs, "keyshapes").outputs) == 3
 
 
 @pytest.mark.parametrize("kind", RULES)
@@ -537,7 +553,11 @@ def test_rule_alone(kind, pipeline_run, jobs, rule_runs):
 
     # the rule ran, alone: one job of it, nothing upstream, nothing fetched from the cache
     assert job_counts(out, skip=(), by_kind=False) == {job.rule: 1}, out[-3000:]
-    assert re.search(rf"^\s*(local)?rule {re.escape(job.rule)}:\s*$", out, re.M), out[-3000:]
+    # the job Snakemake built from the copied files is the recorded one: same inputs, outputs
+    printed = _job_block(out, job.rule)
+    ctx = Context(new_work=result.work, old_work=pipeline_run.work)
+    assert sorted(map(ctx.norm_new, printed.get("input", []))) == sorted(map(ctx.norm_old, job.inputs)), printed
+    assert sorted(printed["output"]) == sorted(job.outputs), printed
     moved = set(re.findall(r"Moving output file (\S+) to cache\.", out))
     linked = set(re.findall(r"Symlinking output file (\S+) from cache\.", out))
     assert linked <= moved, f"fetched from the cache: {sorted(linked - moved)}"
@@ -550,6 +570,5 @@ def test_rule_alone(kind, pipeline_run, jobs, rule_runs):
         if (pipeline_run.work / log).stat().st_size > 0:
             assert (result.work / log).stat().st_size > 0, f"{log} is empty: the job's script did not run"
 
-    ctx = Context(new_work=result.work, old_work=pipeline_run.work)
     for output in job.outputs:
         compare_file(result.work / output, pipeline_run.work / output, ctx)
