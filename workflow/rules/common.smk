@@ -36,6 +36,11 @@ RULE_MODULES = {
 }
 
 
+# Inputs are named by path, never as rules.<name>.output: such a reference makes Snakemake
+# pull the producing rule into every run of the consumer (even under --allowed-rules, as the
+# rule-level tests use), and with thousands of inputs its bookkeeping grows quadratically.
+
+
 def code_hash(rule_name):
     return source_hash(*RULE_MODULES[rule_name])
 

@@ -2,7 +2,7 @@ rule crossmap:
     """Per character, all training clips in one job (MeshIK is factored once): MeshIK
     weights of every training frame (one NPZ, lipsync.crossmap) and summary metrics."""
     input:
-        sculpts=rules.sculpt.output.sculpts,
+        sculpts=f"{RESULTS}/characters/{{character}}/sculpts.npz",
         weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),
     output:
         multiext(f"{RESULTS}/crossmap/{{character}}/crossmap", weights=".npz", metrics=".metrics.json"),
@@ -23,7 +23,7 @@ rule crossmap:
 rule crossmap_table:
     """Per character: the cross-mapped weights as one TSV per clip, for people and other tools."""
     input:
-        rules.crossmap.output.weights,
+        f"{RESULTS}/crossmap/{{character}}/crossmap.npz",
     output:
         expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
     params:

@@ -2,9 +2,9 @@ rule evaluate:
     """Per character: synthesis against held-out training clips (every 10th clip in sorted
     order), with the closed-mouth, step and linear baselines."""
     input:
-        crossmap=rules.crossmap.output.weights,
-        sculpts=rules.sculpt.output.sculpts,
-        keyshapes=rules.keyshapes.output.keyshapes,
+        crossmap=f"{RESULTS}/crossmap/{{character}}/crossmap.npz",
+        sculpts=f"{RESULTS}/characters/{{character}}/sculpts.npz",
+        keyshapes=f"{RESULTS}/keyshapes/keyshapes.npz",
         frames=expand(f"{RESULTS}/frames/{{clip}}.npz", clip=CLIPS),
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
     output:

@@ -24,7 +24,7 @@ rule fit_weights:
     The frames come through the batch manifests (lipsync.batches)."""
     input:
         frames=[frames_manifest(b) for b in CLIP_BATCHES],
-        keyshapes=rules.keyshapes.output.keyshapes,
+        keyshapes=f"{RESULTS}/keyshapes/keyshapes.npz",
     output:
         weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),
     params:

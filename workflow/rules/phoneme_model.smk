@@ -2,7 +2,7 @@ rule phoneme_model:
     """Per character: Gaussian model (mean, diagonal covariance) of the MeshIK weights per
     phoneme, with viseme fallback; a plot of the means."""
     input:
-        crossmap=rules.crossmap.output.weights,
+        crossmap=f"{RESULTS}/crossmap/{{character}}/crossmap.npz",
         labels=expand(f"{RESULTS}/alignment/{{clip}}.labels.tsv", clip=CLIPS),
     output:
         multiext(f"{RESULTS}/model/{{character}}/phonemes", model=".json", plot=".png"),
@@ -23,7 +23,7 @@ rule phoneme_model:
 rule choose_lambda:
     """Per character: the smoothness weight, given or cross-validated over training clips."""
     input:
-        crossmap=rules.crossmap.output.weights,
+        crossmap=f"{RESULTS}/crossmap/{{character}}/crossmap.npz",
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=CLIPS),
     output:
         f"{RESULTS}/model/{{character}}/smoothing.json",

@@ -3,8 +3,6 @@ REPORT_TRAJECTORIES = list(UTTERANCES)[:3]
 
 rule report:
     """The run: one self-contained HTML page with the pictures, metrics and links."""
-    # plain paths, not rules.<name>.output: with thousands of utterance inputs, Snakemake's
-    # bookkeeping of rule references costs time quadratic in the number of inputs
     input:
         contact_sheet=f"{RESULTS}/keyshapes/keyshapes.contact_sheet.png",
         keyshape_metrics=f"{RESULTS}/keyshapes/keyshapes.metrics.json",

@@ -2,8 +2,8 @@ rule sculpt:
     """Per character: one sculpt per key-shape (refined by the artist, else drafted),
     the sculpt sheet, and a sculpt request folder for the artist."""
     input:
-        keyshapes=rules.keyshapes.output.keyshapes,
-        contact_sheet=rules.keyshapes.output.contact_sheet,
+        keyshapes=f"{RESULTS}/keyshapes/keyshapes.npz",
+        contact_sheet=f"{RESULTS}/keyshapes/keyshapes.contact_sheet.png",
         character=character_inputs,
     output:
         sculpts=f"{RESULTS}/characters/{{character}}/sculpts.npz",
