@@ -11,6 +11,14 @@ import time
 from pathlib import Path
 
 
+def data_dir(name=""):
+    """The shared data folder (``$LIPSYNC_DATA``, else ``../shared/data`` beside the
+    repository), or its subfolder ``name`` (e.g. ``"grid_s1"``)."""
+    env = os.environ.get("LIPSYNC_DATA")
+    base = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
+    return base / name if name else base
+
+
 def machine_info():
     """Describe the machine a benchmark ran on (cores, Python, date)."""
     return {

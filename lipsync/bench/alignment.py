@@ -9,18 +9,13 @@ Options: ``--data DIR`` (default: the shared GRID s1 folder or ``$LIPSYNC_DATA/g
 """
 
 import argparse
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-
-def _default_data():
-    env = os.environ.get("LIPSYNC_DATA")
-    base = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
-    return base / "grid_s1"
+from lipsync.bench import data_dir
 
 
 def _clip(args):
@@ -46,7 +41,7 @@ def _clip(args):
 
 def main(argv=()):
     parser = argparse.ArgumentParser(prog="python -m lipsync.bench alignment")
-    parser.add_argument("--data", type=Path, default=_default_data())
+    parser.add_argument("--data", type=Path, default=data_dir("grid_s1"))
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--limit", type=int, default=None)
     args = parser.parse_args(list(argv))

@@ -26,14 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from lipsync.bench import data_dir
+
 REPO = Path(__file__).resolve().parents[2]
 CHARACTER = "performer"
-
-
-def _default_data():
-    env = os.environ.get("LIPSYNC_DATA")
-    base = Path(env) if env else REPO.parent / "shared" / "data"
-    return base / "grid_s1"
 
 
 def _snakemake(work, *args, config, cores):
@@ -92,7 +88,7 @@ def main(argv=None):
     parser.add_argument("--dag", type=int, default=10000, help="sheet size for the DAG-building time (0 = skip)")
     parser.add_argument("--batch-size", type=int, default=None, help="utterances.batch_size (default: config's)")
     parser.add_argument("--cores", type=int, default=os.cpu_count())
-    parser.add_argument("--data", type=Path, default=_default_data())
+    parser.add_argument("--data", type=Path, default=data_dir("grid_s1"))
     parser.add_argument("--keep", type=Path, default=None, help="work folder to keep (default: temporary)")
     args = parser.parse_args(argv)
 

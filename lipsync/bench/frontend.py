@@ -30,13 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lipsync.bench import data_dir
+
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-def _default_data():
-    env = os.environ.get("LIPSYNC_DATA")
-    base = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
-    return base / "grid_s1"
 
 
 def _init_worker():
@@ -102,7 +98,7 @@ def main(argv=None):
     parser.add_argument("--clips", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None)
-    parser.add_argument("--data", type=Path, default=_default_data())
+    parser.add_argument("--data", type=Path, default=data_dir("grid_s1"))
     parser.add_argument("--align-clips", type=int, default=5)
     parser.add_argument("--max-invalid-share", type=float, default=0.05)
     args = parser.parse_args(argv)

@@ -35,20 +35,18 @@ the result; not used for choosing anything). Writes ``results/bench/quality.json
 """
 
 import argparse
-import os
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from lipsync.bench import data_dir
 from lipsync.errors import InputError
 
 
 def default_data():
-    env = os.environ.get("LIPSYNC_DATA")
-    root = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
-    return root / "grid_s1"
+    return data_dir("grid_s1")
 
 
 def split_clips(ids, every=10):

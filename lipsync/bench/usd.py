@@ -13,7 +13,6 @@ shapes under smooth random weights, then measures (medians over repeats):
 """
 
 import argparse
-import os
 import statistics
 import tempfile
 import time
@@ -21,14 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lipsync.bench import data_dir
 from lipsync.meshes import read_polygon_mesh
 
 FPS = 25
-
-
-def _default_data():
-    env = os.environ.get("LIPSYNC_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 def _animation(folder, frames, seed=0):
@@ -58,7 +53,7 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, default=512)
-    parser.add_argument("--data", type=Path, default=_default_data())
+    parser.add_argument("--data", type=Path, default=data_dir())
     args = parser.parse_args(argv)
 
     import soundfile
