@@ -99,10 +99,6 @@ def frames_manifest(batch):
     return f"{RESULTS}/manifests/frames/{batch}.tsv"
 
 
-wildcard_constraints:
-    clip="[A-Za-z0-9_.-]+",
-
-
 # ---------------------------------------------------------------- characters
 from lipsync.characters import character_drafting, character_files, character_name
 
@@ -136,5 +132,3 @@ UTTERANCES = _utterances()
 UTTERANCE_BATCHES = batch_items(list(UTTERANCES), config["utterances"]["batch_size"])
 
 
-wildcard_constraints:
-    utt="[A-Za-z0-9_.-]+",
