@@ -158,6 +158,52 @@ def video_frames(path):
             yield frame.to_ndarray(format="rgb24")
 
 
+def frames_at_rate(path, fps, n_frames):
+    """A video's frames resampled in time to ``n_frames`` frames at ``fps``.
+
+    Output frame ``t`` is the video frame nearest in time to ``t / fps`` seconds, so a 25 fps
+    recording lines up with a 30 fps render of the same speech. Decoding streams: the video
+    is never held in memory whole.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The real video (any container PyAV reads; see :func:`lipsync.video.iter_frames`).
+    fps : float
+        Frame rate of the output.
+    n_frames : int
+        Number of output frames.
+
+    Yields
+    ------
+    (H, W, 3) uint8
+        RGB frames, ``n_frames`` of them while the video lasts (its last frame shows for one
+        video frame period); a shorter video ends the iteration early, and
+        :func:`write_preview` holds one missing frame and reports a longer shortfall.
+
+    Raises
+    ------
+    InputError
+        The video cannot be read (see :func:`lipsync.video.iter_frames`).
+    """
+    from lipsync.video import iter_frames, probe
+
+    period = 1.0 / probe(path).fps
+    decoded = iter_frames(path)
+    try:
+        current = next(decoded)
+        upcoming = next(decoded, None)
+        for t in range(int(n_frames)):
+            time = t / fps
+            while upcoming is not None and upcoming[0] <= time + 0.5 * period:
+                current, upcoming = upcoming, next(decoded, None)
+            if upcoming is None and time > current[0] + 1.5 * period:
+                return  # the video has ended
+            yield current[1]
+    finally:
+        decoded.close()
+
+
 # ------------------------------------------------------------------------- helpers
 
 

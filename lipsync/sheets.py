@@ -29,6 +29,11 @@ and per row exactly one way to give the speech:
 ``text``
     speech made by espeak-ng, its phone timings and audio kept.
 
+Optional column ``video``: the real video of the utterance (the speaker saying it, starting
+with the audio), shown beside the character in the preview. An utterance without one whose id
+is a clip the evaluation holds out of training is shown beside that clip's video
+(:func:`reference_videos`).
+
 Command line: ``python -m lipsync.sheets grid FOLDER -o SHEET`` writes a training
 sheet for a folder of GRID clips (``video/*.mpg`` and ``align/*.align``);
 ``python -m lipsync.sheets grid-utterances FOLDER -o SHEET`` an utterance sheet of every
@@ -70,6 +75,7 @@ class Utterance:
     transcript: str | None = None
     textgrid: Path | None = None
     text: str | None = None
+    video: Path | None = None
 
 
 def _read_rows(path):
@@ -220,10 +226,40 @@ def read_utterance_sheet(path, check_files=True):
                 transcript=transcript if kind == "transcript" else None,
                 textgrid=None if not textgrid else _resolve(path, textgrid, line, "textgrid", check_files),
                 text=text if kind == "text" else None,
+                video=None if not row.get("video") else _resolve(path, row["video"], line, "video", check_files),
             )
         )
     _check_unique([(i + 2, u.id) for i, u in enumerate(utterances)], path, "id")
     return utterances
+
+
+def reference_videos(utterances, clips, hold_out_every=10):
+    """The real video to show beside each utterance's preview, where there is one.
+
+    Parameters
+    ----------
+    utterances : iterable of Utterance
+    clips : mapping of str to TrainingClip
+        The training sheet, by clip id.
+    hold_out_every : int
+        The evaluation's hold-out rule (:func:`lipsync.evaluation.held_out`).
+
+    Returns
+    -------
+    dict of str to pathlib.Path
+        Utterance id -> video: the sheet's ``video`` column, else, for an utterance whose id
+        is a held-out training clip, that clip's video. Utterances with neither are left out.
+    """
+    from lipsync.evaluation import held_out
+
+    held = set(held_out(clips, hold_out_every))
+    videos = {}
+    for utt in utterances:
+        if utt.video is not None:
+            videos[utt.id] = Path(utt.video)
+        elif utt.id in held:
+            videos[utt.id] = Path(clips[utt.id].video)
+    return videos
 
 
 def write_grid_sheet(folder, out, with_alignment=True, clips=None):
@@ -270,7 +306,7 @@ def write_grid_sheet(folder, out, with_alignment=True, clips=None):
 
 
 def write_grid_utterances(folder, out, every=10):
-    """Write an utterance sheet of GRID clips (audio from the video + transcript).
+    """Write an utterance sheet of GRID clips (audio from the video + transcript, the video).
 
     Parameters
     ----------
@@ -294,9 +330,10 @@ def write_grid_utterances(folder, out, every=10):
     videos = sorted((folder / "video").glob("*.mpg"))[:: int(every)]
     if not videos:
         raise InputError("no video/*.mpg files", folder)
-    lines = ["id\taudio\ttranscript"]
+    lines = ["id\taudio\ttranscript\tvideo"]
     for video in videos:
-        lines.append(f"{video.stem}\t{video}\t{grid_transcript(folder / 'align' / f'{video.stem}.align')}")
+        transcript = grid_transcript(folder / "align" / f"{video.stem}.align")
+        lines.append(f"{video.stem}\t{video}\t{transcript}\t{video}")
     write_text(out, "\n".join(lines) + "\n")
     return len(videos)
 

@@ -204,10 +204,11 @@ def _make_run(grid_dir, tmp_path_factory):
     write_character(character_yaml)
     sheet = work / "utterances.tsv"
     transcript = grid_transcript(grid_dir / "align" / f"{GRID_CLIP}.align")
+    grid_video = grid_dir / "video" / f"{GRID_CLIP}.mpg"  # also shown beside its preview
     sheet.write_text(
-        "id\ttext\taudio\ttranscript\n"
-        "line_text\tThe puppy found a bone near the fountain\t\t\n"
-        f"grid_{GRID_CLIP}\t\t{grid_dir / 'video' / f'{GRID_CLIP}.mpg'}\t{transcript}\n"
+        "id\ttext\taudio\ttranscript\tvideo\n"
+        "line_text\tThe puppy found a bone near the fountain\t\t\t\n"
+        f"grid_{GRID_CLIP}\t\t{grid_video}\t{transcript}\t{grid_video}\n"
     )
     config = work / "config.yaml"
     config.write_text(

@@ -9,7 +9,7 @@ import soundfile
 from numpy.testing import assert_array_equal
 
 from lipsync.errors import InputError
-from lipsync.preview import make_preview, video_frames, write_preview
+from lipsync.preview import frames_at_rate, make_preview, video_frames, write_preview
 from lipsync.render import MeshRenderer
 
 FPS = 25
@@ -137,6 +137,43 @@ def test_video_frames_round_trip(tmp_path):
     path = write_preview(tmp_path / "p.mp4", frames, FPS)
     back = list(video_frames(path))
     assert len(back) == 6 and back[0].shape == (64, 96, 3)
+
+
+def _flat_frames(n):
+    """Frame k is a flat grey of level 10 k + 20: its index survives encoding."""
+    return [np.full((32, 48, 3), 10 * k + 20, np.uint8) for k in range(n)]
+
+
+def _index(frame):
+    return int(round((frame.astype(float).mean() - 20) / 10))
+
+
+def test_frames_at_rate_picks_the_frame_nearest_in_time(tmp_path):
+    video = write_preview(tmp_path / "real.mp4", _flat_frames(20), 25)  # 0.8 s
+    shown = list(frames_at_rate(video, 30, 24))  # 0.8 s at 30 fps
+    assert len(shown) == 24
+    assert [_index(f) for f in shown] == [round(t * 25 / 30 + 1e-9) for t in range(24)]
+
+
+def test_frames_at_rate_slower_output(tmp_path):
+    video = write_preview(tmp_path / "real.mp4", _flat_frames(20), 25)
+    assert [_index(f) for f in frames_at_rate(video, 7, 6)] == [0, 4, 7, 11, 14, 18]
+
+
+def test_frames_at_rate_stops_where_the_video_ends(tmp_path):
+    video = write_preview(tmp_path / "real.mp4", _flat_frames(10), 25)  # 0.4 s
+    shown = list(frames_at_rate(video, 25, 40))
+    # the last frame shows for its own period and one more: a one-frame shortfall is held
+    assert [_index(f) for f in shown] == list(range(10)) + [9]
+    with pytest.raises(InputError, match="side_by_side ran out of frames"):
+        write_preview(tmp_path / "p.mp4", _frames(40), 25, side_by_side=frames_at_rate(video, 25, 40))
+
+
+def test_frames_at_rate_unreadable_video(tmp_path):
+    bad = tmp_path / "real.mp4"
+    bad.write_bytes(b"not a video")
+    with pytest.raises(InputError, match="real.mp4"):
+        list(frames_at_rate(bad, 30, 10))
 
 
 def test_fractional_fps(tmp_path):

@@ -7,9 +7,12 @@ import pytest
 from lipsync.errors import InputError
 from lipsync.alignment import grid_transcript
 from lipsync.sheets import (
+    TrainingClip,
     read_training_sheet,
     read_utterance_sheet,
+    reference_videos,
     write_grid_sheet,
+    write_grid_utterances,
 )
 
 
@@ -89,6 +92,38 @@ def test_utterance_sheet_kinds(media):
     assert (u1.kind, u2.kind, u3.kind) == ("transcript", "textgrid", "text")
     assert u2.textgrid == media / "b.TextGrid"
     assert u3.text == "some words" and u3.audio is None
+
+
+def test_utterance_sheet_video_column(media):
+    sheet = _write(media / "utt.tsv", [["id", "audio", "transcript", "video"], ["u1", "b.wav", "hi", "a.mp4"],
+                                       ["u2", "b.wav", "ho", ""]])
+    u1, u2 = read_utterance_sheet(sheet)
+    assert u1.video == media / "a.mp4" and u2.video is None
+
+
+def test_utterance_sheet_rejects_missing_video(media):
+    sheet = _write(media / "utt.tsv", [["id", "text", "video"], ["u1", "hi", "gone.mp4"]])
+    with pytest.raises(InputError, match="line 2: video file not found"):
+        read_utterance_sheet(sheet)
+
+
+def test_reference_videos(media):
+    clips = {c: TrainingClip(clip=c, video=media / f"{c}.mpg", transcript="x") for c in ("c0", "c1", "c2", "c3")}
+    sheet = _write(media / "utt.tsv", [["id", "text", "video"], ["c0", "hi", ""], ["c1", "ho", ""],
+                                       ["c2", "ha", "a.mp4"], ["new", "he", ""]])
+    # every 2nd clip in sorted order is held out: c0 and c2; c2's own video column wins
+    assert reference_videos(read_utterance_sheet(sheet), clips, hold_out_every=2) == {
+        "c0": media / "c0.mpg", "c2": media / "a.mp4"}
+
+
+def test_grid_utterances_are_the_held_out_clips_with_their_video(grid_dir, tmp_path):
+    out = tmp_path / "utt.tsv"
+    n = write_grid_utterances(grid_dir, out, every=50)
+    utterances = read_utterance_sheet(out)
+    videos = sorted((grid_dir / "video").glob("*.mpg"))
+    assert n == len(utterances) == len(videos[::50])
+    assert [u.id for u in utterances] == [v.stem for v in videos[::50]]
+    assert all(u.audio == u.video == v.resolve() for u, v in zip(utterances, videos[::50]))
 
 
 def test_utterance_sheet_rejects_two_kinds(media):

@@ -2,7 +2,7 @@
 
 The run (``pipeline_fixture.pipeline_run``): the default pipeline on the first 3 demo
 sentences, a character YAML drafted from the performer with one "refined" sculpt, 2 utterances
-(text, and GRID audio + transcript), previews at 128 x 128, every 3rd clip held out.
+(text, and GRID audio + transcript + video), previews at 128 x 128, every 3rd clip held out.
 Numbers are checked with tolerances, never bytes.
 """
 
@@ -339,13 +339,39 @@ def test_preview(pipeline_run):
         with av.open(str(pipeline_run.results / "preview" / CHARACTER / f"{utt}.mp4")) as container:
             assert len(container.streams.video) == 1 and len(container.streams.audio) == 1
             video, audio = container.streams.video[0], container.streams.audio[0]
-            assert (video.codec_context.width, video.codec_context.height) == (128, 128)
+            # the GRID line has its real video (360 x 288, scaled to 160 x 128) to the left
+            width = 160 + 128 if utt.startswith("grid_") else 128
+            assert (video.codec_context.width, video.codec_context.height) == (width, 128)
             n_video = sum(1 for _ in container.decode(video=0))
         with av.open(str(pipeline_run.results / "preview" / CHARACTER / f"{utt}.mp4")) as container:
             samples = sum(f.samples for f in container.decode(audio=0))
             rate = container.streams.audio[0].rate
         assert abs(n_video - T) <= 1
         assert abs(samples / rate - T / FPS) <= 1 / FPS + 0.05  # AAC priming/padding
+
+
+def test_preview_beside_the_real_video(pipeline_run, grid_dir):
+    """The left panel follows the real clip in time: 30 fps frames show the 25 fps video."""
+    import av
+    import cv2
+
+    from lipsync.video import read_video
+
+    _, real, _ = read_video(grid_dir / "video" / "bbaf2n.mpg")
+    with av.open(str(pipeline_run.results / "preview" / CHARACTER / "grid_bbaf2n.mp4")) as container:
+        shown = [f.to_ndarray(format="rgb24")[:, :160] for f in container.decode(video=0)]
+    small = np.stack([cv2.resize(f, (160, 128), interpolation=cv2.INTER_AREA) for f in real]).astype(float)
+    moving = small.std(axis=0).mean(axis=-1) >= np.quantile(small.std(axis=0).mean(axis=-1), 0.9)
+    gaps = []
+    for t in range(0, len(shown), 5):
+        errors = np.abs(small[:, moving] - shown[t][moving]).mean(axis=(1, 2))  # 0-255 levels
+        expected = min(round(t * DEMO_FPS / FPS), len(real) - 1)
+        # the frame nearest in time matches as well as any (the still start has many alike),
+        # up to the encoder's loss; frames far off in time do not
+        assert errors[expected] < 10.0 and errors[expected] <= errors.min() + 1.0, t
+        far = np.abs(np.arange(len(real)) - expected) >= 15
+        gaps.append(errors[far].min() - errors[expected])
+    assert np.median(gaps) > 2.0
 
 
 def test_evaluate(pipeline_run):

@@ -112,7 +112,7 @@ def test_editing_meshik_reruns_the_rules_that_use_it(pipeline_run):
 
 def test_adding_an_utterance_runs_jobs_for_it_only(pipeline_run, tmp_path):
     sheet = tmp_path / "utterances.tsv"
-    sheet.write_text(pipeline_run.utterance_sheet.read_text() + "line_extra\tWe will meet at the beach in June\t\t\n")
+    sheet.write_text(pipeline_run.utterance_sheet.read_text() + "line_extra\tWe will meet at the beach in June\t\t\t\n")
     config = _config_with(pipeline_run, tmp_path, utterances={"sheet": str(sheet), "batch_size": BATCH_SIZE})
     proc = pipeline_run.snakemake("-n", config_file=config)
     counts = job_counts(proc.stdout)

@@ -27,7 +27,7 @@ RULE_MODULES = {
         "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "meshik_kernels", "deformation",
         "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
     ),
-    "preview": ("render", "preview", "usd_export", "sculpts", "meshes", "batches", "atomic"),
+    "preview": ("render", "preview", "video", "usd_export", "sculpts", "meshes", "batches", "atomic"),
     "evaluate": (
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
         "keyshapes", "features", "meshik", "meshik_kernels", "deformation", "meshes", "atomic",
@@ -115,7 +115,7 @@ wildcard_constraints:
 
 
 # ---------------------------------------------------------------- utterances
-from lipsync.sheets import Utterance, read_utterance_sheet
+from lipsync.sheets import Utterance, read_utterance_sheet, reference_videos
 
 
 def _utterances():

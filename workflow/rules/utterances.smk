@@ -55,6 +55,17 @@ def _source_files(ids):
     return [str(p) for u in ids for p in (UTTERANCES[u].audio, UTTERANCES[u].textgrid) if p is not None]
 
 
+# Real videos shown beside the character (held-out clips, the sheet's video column).
+REFERENCE_VIDEOS = (
+    reference_videos(UTTERANCES.values(), TRAINING, config["evaluation"]["hold_out_every"])
+    if config["preview"]["side_by_side"] else {}
+)
+
+
+def _reference_videos(ids):
+    return {u: str(REFERENCE_VIDEOS[u]) for u in ids if u in REFERENCE_VIDEOS}
+
+
 def _animate_outputs(character, batch, ids):
     outputs = {
         "manifest": animate_manifest(character, batch),
@@ -134,11 +145,13 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                     animation=animate_manifest(_character, _batch),
                     alignments=align_manifest(_batch),
                     sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
+                    videos=list(_reference_videos(_ids).values()),
                 output:
                     [preview_path(_character, u) for u in _ids],
                 params:
                     code=code_hash("preview"),
                     ids=_ids,
+                    videos=_reference_videos(_ids),
                     preview=settings("preview"),
                 resources:
                     mem_mb=3000,

@@ -207,3 +207,9 @@ properties:
         type: integer
         minimum: 64
         default: 512
+      side_by_side:
+        type: boolean
+        default: true
+        description: >-
+          show the real video left of the character where an utterance has one (the
+          sheet's video column, or the held-out training clip of the same id)

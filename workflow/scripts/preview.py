@@ -1,7 +1,8 @@
-"""Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound."""
+"""Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound,
+beside the real video where the utterance has one."""
 
 from lipsync.batches import read_manifest
-from lipsync.preview import make_preview
+from lipsync.preview import frames_at_rate, make_preview
 from lipsync.render import MeshRenderer
 from lipsync.runlog import logged
 from lipsync.sculpts import load_sculpts
@@ -19,5 +20,7 @@ with logged(snakemake.log[0]) as log:
             points = read_points(usd)
             fps = read_metadata(usd)["fps"]
             renderer.fit(points, vertex_ids=face)
-            make_preview(mp4, renderer, points, fps, wav)
-            log.info("%s: %d frames at %g fps", mp4, len(points), fps)
+            video = snakemake.params.videos.get(utt)
+            real = None if video is None else frames_at_rate(video, fps, len(points))
+            make_preview(mp4, renderer, points, fps, wav, real_frames=real)
+            log.info("%s: %d frames at %g fps%s", mp4, len(points), fps, f", beside {video}" if video else "")
