@@ -29,7 +29,8 @@ rest mesh: same vertex count and faces, finite, no degenerate triangles. Key-sha
 refined sculpt are drafted when ``drafting`` is set (:mod:`lipsync.drafting`), otherwise
 they are an error. ``drafting`` for ``arkit`` (resolved here, defaults filled in):
 ``folder`` of ``<name>.obj`` blendshapes, ``names``, ``fit_points`` (iBUG-68, default
-:data:`DEFAULT_FIT_POINTS`) and ``ridge`` (default :data:`DEFAULT_RIDGE`).
+:data:`DEFAULT_FIT_POINTS`), ``ridge`` (default :data:`DEFAULT_RIDGE`) and
+``jaw_line_weight`` (default :data:`DEFAULT_JAW_LINE_WEIGHT`).
 
 The performer (``drafting: {method: performer}``, or the built-in character
 ``"performer"``, no YAML needed) is the actor's own face on mediapipe's face mesh
@@ -60,6 +61,14 @@ SCHEMA = Path(__file__).with_name("data") / "character.schema.yaml"
 DEFAULT_FIT_POINTS = tuple(range(48, 68)) + tuple(range(4, 13))
 #: ARKit drafting ridge, times the mean squared column norm of the fit (lipsync.drafting)
 DEFAULT_RIDGE = 1e-3
+#: ARKit drafting weight of the jaw-line fit points (iBUG 0-16) against the lips' 1: the
+#: tracker's jaw contour slides along the silhouette and is noisier than the lips, and at full
+#: weight it holds jawOpen back so far that lip shapes (mouthPress, mouthLowerDown) make the
+#: opening instead. Chosen on the 200 GRID s1 clips (K = 20 key-shapes): at 1 the widest
+#: key-shape gets jawOpen 0.192, 0.006 less than another, and mouthPress_L 0.63; at 0.25 it
+#: gets the largest jawOpen, 0.281, 0.014 ahead, and mouthPress_L 0.14 (Spearman's rho of
+#: jawOpen and mouth opening over the key-shapes: 0.78 and 0.75).
+DEFAULT_JAW_LINE_WEIGHT = 0.25
 
 
 @dataclass
@@ -85,7 +94,7 @@ class Character:
         iBUG-68 vertex ids.
     drafting : dict or None
         ``{"method": "arkit", "names": [...], "paths": [...], "fit_points": [...],
-        "ridge": float}`` or ``{"method": "performer", "subdivisions": int}``.
+        "ridge": float, "jaw_line_weight": float}`` or ``{"method": "performer", "subdivisions": int}``.
     sculpts : list, dict or str or None
         The YAML's ``sculpts`` entry with paths resolved (see module docstring).
     source : Path or None
@@ -333,7 +342,8 @@ def load_character(path, keyshapes=None):
             drafting = {"method": "arkit", "names": names,
                         "paths": [blend_folder / f"{nm}.obj" for nm in names],
                         "fit_points": list(drafting.get("fit_points", DEFAULT_FIT_POINTS)),
-                        "ridge": float(drafting.get("ridge", DEFAULT_RIDGE))}
+                        "ridge": float(drafting.get("ridge", DEFAULT_RIDGE)),
+                        "jaw_line_weight": float(drafting.get("jaw_line_weight", DEFAULT_JAW_LINE_WEIGHT))}
             missing = [str(p) for p in drafting["paths"] if not p.is_file()]
             if missing:
                 raise InputError(f"drafting: blendshape files not found: {missing[:3]}", path)

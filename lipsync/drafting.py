@@ -16,7 +16,8 @@ the character's frame by the similarity (Umeyama: rotation, which includes the
 :data:`lipsync.mediapipe_mesh.PERFORMER_AXES` flip, and the face-size ratio) that maps the
 neutral key-shape's iBUG nose and eye-corner points (:data:`ALIGN_POINTS`: 27-35, 36, 39,
 42, 45) onto the character's (the YAML's ``landmarks``), and matched by weights in [0, 1]
-(``scipy.optimize.lsq_linear``, bounded, with a ridge of ``ridge`` times the mean squared
+(``scipy.optimize.lsq_linear``, bounded, jaw-line points (iBUG 0-16) weighted by
+``jaw_line_weight`` against the lips' 1, with a ridge of ``ridge`` times the mean squared
 column norm); the draft is ``rest + sum_b w_b (shape_b - rest)``. The blendshapes are the
 OBJ files ``<drafting folder>/<name>.obj``, with the rest mesh's vertices and faces.
 """
@@ -128,12 +129,14 @@ def arkit_weights(character, keyshapes):
     s, R, _ = _similarity(neutral[align], character.rest_V[character.landmarks[align]])
     disp = s * (canon[:, fit] - neutral[fit]) @ R.T  # (K, f, 3) in character units
     A = deltas[:, character.landmarks[fit]].reshape(len(names), -1).T  # (3f, B)
-    ridge = character.drafting["ridge"] * np.mean((A ** 2).sum(0))
-    A_aug = np.vstack([A, np.sqrt(ridge) * np.eye(len(names))])
+    row_weight = np.repeat(np.where(fit <= 16, character.drafting["jaw_line_weight"], 1.0), 3)
+    A_fit = row_weight[:, None] * A
+    ridge = character.drafting["ridge"] * np.mean((A_fit ** 2).sum(0))
+    A_aug = np.vstack([A_fit, np.sqrt(ridge) * np.eye(len(names))])
     weights = np.empty((len(disp), len(names)))
     residual = np.empty(len(disp))
     for k, d in enumerate(disp):
-        b = np.r_[d.ravel(), np.zeros(len(names))]
+        b = np.r_[row_weight * d.ravel(), np.zeros(len(names))]
         res = lsq_linear(A_aug, b, bounds=(0.0, 1.0), method="bvls")
         weights[k] = np.clip(res.x, 0.0, 1.0)
         residual[k] = np.sqrt(np.mean((A @ weights[k] - d.ravel()) ** 2))

@@ -90,6 +90,9 @@ def test_error_anchor_is_control(plain_character):
      "folder"),
     ({"controls": {"ibug68": [70]}}, "controls"),
     ({"sculpts": {"first": "a.obj"}}, "sculpts"),
+    ({"landmarks": list(range(68)),
+      "drafting": {"method": "arkit", "folder": ".", "names": ["jawOpen"], "jaw_line_weight": -1}},
+     "jaw_line_weight"),
 ])
 def test_error_schema(plain_character, change, key):
     folder, doc = plain_character

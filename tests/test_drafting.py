@@ -54,13 +54,10 @@ def test_ict_drafts(ict, keyshapes, ict_drafts):
     assert_allclose(weights[keyshapes.neutral_index_], 0, atol=1e-6)
     from scipy.stats import spearmanr
 
-    # jawOpen follows the mouth opening; the widest-open key-shape is among the two most
-    # jaw-open ones (on these clips the widest opening has its lips apart more than the
-    # key-shape with the largest chin drop; with 40 clips, K = 109, the widest opening also
-    # gets the largest jawOpen)
+    # jawOpen follows the mouth opening, and the widest-open key-shape gets the largest
     jaw = weights[:, names.index("jawOpen")]
     widest = np.argmax(keyshapes.mouth_opening_)
-    assert (jaw > jaw[widest]).sum() <= 1
+    assert np.argmax(jaw) == widest and jaw[widest] > 0.2
     assert spearmanr(jaw, keyshapes.mouth_opening_)[0] > 0.6
 
 
@@ -85,6 +82,29 @@ def test_ict_drafting_recovers_a_pure_jaw_opening(ict, keyshapes):
     assert_allclose(weights[:, names.index("jawOpen")], amounts, atol=0.02)
     others = np.delete(weights, names.index("jawOpen"), axis=1)
     assert others.max() < 0.05
+
+
+def test_ict_jaw_line_weight(ict, keyshapes):
+    """A key-shape that moves only the jaw line: matched at weight 1, ignored at weight 0."""
+    import copy
+
+    from lipsync import landmarks as lm
+    from lipsync.keyshapes import KeyShapes
+
+    names, deltas = dr.load_rig(ict)
+    neutral = keyshapes.canonical_[keyshapes.neutral_index_].astype(float)
+    synthetic = KeyShapes()
+    synthetic.canonical_ = np.repeat(neutral[None], 2, axis=0)
+    jaw_line = lm.MEDIAPIPE_TO_IBUG68[np.arange(4, 13)]
+    synthetic.canonical_[1, jaw_line, 1] += 0.05 * np.ptp(neutral[:, 1])  # the chin drops
+    synthetic.neutral_index_ = 0
+    fitted = {}
+    for weight in (0.0, 1.0):
+        character = copy.copy(ict)
+        character.drafting = {**ict.drafting, "jaw_line_weight": weight}
+        fitted[weight] = dr.arkit_weights(character, synthetic)[0][1]
+    assert_allclose(fitted[0.0], 0, atol=1e-9)
+    assert fitted[1.0][names.index("jawOpen")] > 0.05
 
 
 # --------------------------------------------------------------------------- refined sculpts

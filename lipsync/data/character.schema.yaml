@@ -60,6 +60,10 @@ properties:
         type: number
         minimum: 0
         description: "arkit: ridge weight relative to the mean squared column norm (default 1e-3)."
+      jaw_line_weight:
+        type: number
+        minimum: 0
+        description: "arkit: weight of the jaw-line fit points (iBUG 0-16) against the lips' 1 (default 0.25)."
       subdivisions:
         type: integer
         minimum: 0
