@@ -35,17 +35,13 @@ include: "workflow/rules/report.smk"
 
 
 def final_outputs():
-    # the report depends on every USD file and preview; the weight exports are asked for here
-    outputs = [
+    # the report depends on every batch's manifests, and so on every file of every batch
+    # (the weight exports among them)
+    return [
         rules.report.output[0],
         rules.keyshapes.output.metrics,
         *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
     ]
-    if config["export"]["weights_csv"]:
-        outputs += [weights_csv_path(c, u) for c in CHARACTERS for u in UTTERANCES]
-    if config["export"]["arkit_weights"]:
-        outputs += [arkit_csv_path(c, u) for c in ARKIT_CHARACTERS for u in UTTERANCES]
-    return outputs
 
 
 rule all:

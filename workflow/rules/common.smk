@@ -32,7 +32,7 @@ RULE_MODULES = {
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
         "keyshapes", "features", "meshik", "meshik_kernels", "deformation", "meshes", "atomic",
     ),
-    "report": ("report", "alignment", "arpabet", "atomic"),
+    "report": ("report", "alignment", "arpabet", "batches", "atomic"),
 }
 
 

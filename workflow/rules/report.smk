@@ -9,11 +9,13 @@ rule report:
         sculpt_sheets=expand(f"{RESULTS}/characters/{{character}}/sculpt_sheet.png", character=CHARACTERS),
         crossmap_metrics=expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
         phoneme_plots=expand(f"{RESULTS}/model/{{character}}/phonemes.png", character=CHARACTERS),
-        # the report plots the trajectories of the first few utterances and links every USD and preview
+        # the report plots the trajectories of the first few utterances and links every USD and
+        # preview, through the batch manifests: asking for each of 10,000s of files by name costs
+        # Snakemake a search of its batch rule's outputs per file when it builds the DAG
         trajectories=[trajectory_path(c, u) for c in CHARACTERS for u in REPORT_TRAJECTORIES],
         textgrids=[utterance_textgrid(u) for u in REPORT_TRAJECTORIES],
-        usd=[usd_path(c, u) for c in CHARACTERS for u in UTTERANCES],
-        previews=[preview_path(c, u) for c in CHARACTERS for u in UTTERANCES]
+        animation=[animate_manifest(c, b) for c in CHARACTERS for b in UTTERANCE_BATCHES],
+        previews=[preview_manifest(c, b) for c in CHARACTERS for b in UTTERANCE_BATCHES]
         if config["preview"]["enabled"]
         else [],
         evaluation=expand(f"{RESULTS}/evaluation/{{character}}/evaluation.json", character=CHARACTERS),

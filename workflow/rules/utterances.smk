@@ -51,6 +51,10 @@ def animate_manifest(character, batch):
     return f"{RESULTS}/manifests/animate/{character}/{batch}.tsv"
 
 
+def preview_manifest(character, batch):
+    return f"{RESULTS}/manifests/preview/{character}/{batch}.tsv"
+
+
 def _source_files(ids):
     return [str(p) for u in ids for p in (UTTERANCES[u].audio, UTTERANCES[u].textgrid) if p is not None]
 
@@ -90,9 +94,11 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
         input:
             _source_files(_ids),
         output:
+            # the manifest first: Snakemake looks for a requested file among a rule's outputs
+            # in order, and the manifest is what later rules ask for
+            manifest=align_manifest(_batch),
             textgrids=[utterance_textgrid(u) for u in _ids],
             wavs=[utterance_wav(u) for u in _ids],
-            manifest=align_manifest(_batch),
         params:
             code=code_hash("align_utterances"),
             utterances=[UTTERANCES[u] for u in _ids],
@@ -147,7 +153,8 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                     sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
                     videos=list(_reference_videos(_ids).values()),
                 output:
-                    [preview_path(_character, u) for u in _ids],
+                    manifest=preview_manifest(_character, _batch),
+                    previews=[preview_path(_character, u) for u in _ids],
                 params:
                     code=code_hash("preview"),
                     ids=_ids,

@@ -1,7 +1,7 @@
 """Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound,
 beside the real video where the utterance has one."""
 
-from lipsync.batches import read_manifest
+from lipsync.batches import read_manifest, write_manifest
 from lipsync.preview import frames_at_rate, make_preview
 from lipsync.render import MeshRenderer
 from lipsync.runlog import logged
@@ -15,7 +15,7 @@ with logged(snakemake.log[0]) as log:
     face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:
         animation, alignments = read_manifest(snakemake.input.animation), read_manifest(snakemake.input.alignments)
-        for utt, mp4 in zip(snakemake.params.ids, snakemake.output):
+        for utt, mp4 in zip(snakemake.params.ids, snakemake.output.previews):
             usd, wav = animation[utt]["usd"], alignments[utt]["wav"]
             points = read_points(usd)
             fps = read_metadata(usd)["fps"]
@@ -24,3 +24,4 @@ with logged(snakemake.log[0]) as log:
             real = None if video is None else frames_at_rate(video, fps, len(points))
             make_preview(mp4, renderer, points, fps, wav, real_frames=real)
             log.info("%s: %d frames at %g fps%s", mp4, len(points), fps, f", beside {video}" if video else "")
+    write_manifest(snakemake.output.manifest, snakemake.params.ids, {"preview": snakemake.output.previews})

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from lipsync.alignment import read_textgrid
+from lipsync.batches import read_manifest
 from lipsync.report import Trajectory, build_report
 from lipsync.runlog import logged
 
@@ -14,7 +15,6 @@ with logged(snakemake.log[0]):
     inp, par = snakemake.input, snakemake.params
     characters = par.characters
     utterances = list(par.utterances)
-    n_utt = len(utterances)
 
     def per_character(files):
         return dict(zip(characters, files))
@@ -26,12 +26,25 @@ with logged(snakemake.log[0]):
             data = np.load(next(paths))
             trajectories.append(Trajectory(id=f"{character}: {utt}", weights=data["weights"], fps=float(data["fps"]),
                                            phones=read_textgrid(textgrid).phones))
+    # the batch manifests (per character, then per batch) list every USD file and preview; the
+    # page only links them, so their digests are not checked (that would read every file of the run)
+    def listed(manifests, kind):
+        per_character = len(manifests) // len(characters)
+        files = {}
+        for i, character in enumerate(characters):
+            for path in manifests[i * per_character:(i + 1) * per_character]:
+                for utt, entry in read_manifest(path, check=False).items():
+                    files[character, utt] = entry[kind]
+        return files
+
+    usd = listed(inp.animation, "usd")
+    previews = listed(inp.previews, "preview") if inp.previews else {}
     rows = []
-    for i, character in enumerate(characters):
-        for j, utt in enumerate(utterances):
-            row = {"id": utt, "character": character, "text": par.utterances[utt], "usd": inp.usd[i * n_utt + j]}
-            if inp.previews:
-                row["preview"] = inp.previews[i * n_utt + j]
+    for character in characters:
+        for utt in utterances:
+            row = {"id": utt, "character": character, "text": par.utterances[utt], "usd": usd[character, utt]}
+            if previews:
+                row["preview"] = previews[character, utt]
             rows.append(row)
     evaluation = []
     for character, path in per_character(inp.evaluation).items():
@@ -40,7 +53,7 @@ with logged(snakemake.log[0]):
     build_report(
         snakemake.output[0],
         title="lipsync run",
-        summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": n_utt},
+        summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": len(utterances)},
         contact_sheet=inp.contact_sheet,
         keyshape_metrics=json.loads(Path(inp.keyshape_metrics).read_text()),
         sculpt_sheets=per_character(inp.sculpt_sheets),
