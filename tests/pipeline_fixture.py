@@ -32,7 +32,7 @@ GRID_CLIP = "bbaf2n"
 CACHED_RULES = ("extract_frames", "align_phonemes", "keyshapes", "crossmap", "phoneme_model", "choose_lambda",
                 "evaluate")
 #: Rules defined once per batch of utterances (``<kind>_<batch>[__<character>]``).
-BATCH_RULES = ("align_utterances", "animate", "preview")
+BATCH_RULES = ("sources", "align_utterances", "animate", "preview")
 #: Rules defined once per batch of training clips (``<kind>_<batch>``).
 CLIP_BATCH_RULES = ("extract_frames", "align_phonemes")
 #: Utterances per batch in the fixture's config: its two utterances share one batch, and an

@@ -46,8 +46,8 @@ def test_run_went_through_every_rule(pipeline_run):
     ran = {rule_kind(line.split()[-1].rstrip(":")) for line in pipeline_run.stdout.splitlines()
            if re.match(r"^(local)?rule \w+:$", line.strip())}
     assert ran >= {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights", "sculpt",
-                   "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "align_utterances",
-                   "animate", "preview", "evaluate", "report"}
+                   "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "sources",
+                   "align_utterances", "animate", "preview", "evaluate", "report"}
 
 
 def test_utterances_ran_as_one_batch(pipeline_run):
@@ -56,9 +56,13 @@ def test_utterances_ran_as_one_batch(pipeline_run):
            if re.match(r"^(local)?rule \w+:$", line.strip())]
     batch_jobs = sorted(rule for rule in ran if rule_kind(rule) in BATCH_RULES)
     batch = "line_text"
-    assert batch_jobs == sorted([f"align_utterances_{batch}", f"animate_{batch}__{CHARACTER}",
+    assert batch_jobs == sorted([f"sources_{batch}", f"align_utterances_{batch}", f"animate_{batch}__{CHARACTER}",
                                  f"preview_{batch}__{CHARACTER}"]), batch_jobs
     from lipsync.batches import read_manifest
+
+    # the alignment job reads its audio through a list of the batch's source files
+    sources = read_manifest(pipeline_run.results / "manifests" / "sources" / f"{batch}.tsv")
+    assert list(sources) == ["grid_bbaf2n.audio"] and sources["grid_bbaf2n.audio"]["file"].endswith("bbaf2n.mpg")
 
     # each batch job hands its files to the next through a manifest with their digests
     aligned = read_manifest(pipeline_run.results / "manifests" / "align" / f"{batch}.tsv")

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from pipeline_fixture import (  # noqa: F401
-    BATCH_RULES, BATCH_SIZE, CHARACTER, REPO, job_counts, pipeline_run, planned_jobs, run_pipeline,
+    BATCH_SIZE, CHARACTER, REPO, job_counts, pipeline_run, planned_jobs, run_pipeline,
 )
 
 TRAINING_RULES = {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights"}
@@ -116,7 +116,8 @@ def test_adding_an_utterance_runs_jobs_for_it_only(pipeline_run, tmp_path):
     config = _config_with(pipeline_run, tmp_path, utterances={"sheet": str(sheet), "batch_size": BATCH_SIZE})
     proc = pipeline_run.snakemake("-n", config_file=config)
     counts = job_counts(proc.stdout)
-    assert counts == {rule: 1 for rule in (*BATCH_RULES, "report")}, proc.stdout[-3000:]
+    # (a line of text: no source files to list)
+    assert counts == {rule: 1 for rule in ("align_utterances", "animate", "preview", "report")}, proc.stdout[-3000:]
     # line_extra starts a batch of its own (see pipeline_fixture.BATCH_SIZE): only that batch runs
     jobs = [rule for rule, _ in planned_jobs(proc.stdout) if rule not in ("all", "report")]
     assert sorted(jobs) == sorted(["align_utterances_line_extra", f"animate_line_extra__{CHARACTER}",

@@ -18,7 +18,7 @@ RULE_MODULES = {
     "fit_weights": ("keyshapes", "features", "blendfit", "landmarks", "batches", "atomic"),
     "sculpt": (
         "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
-        "landmarks", "keyshapes", "features", "data", "atomic",
+        "landmarks", "keyshapes", "features", "data", "batches", "atomic",
     ),
     "crossmap": ("crossmap", "sculpts", "meshik", "meshik_kernels", "deformation", "meshes", "blendfit", "atomic"),
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
@@ -104,6 +104,10 @@ from lipsync.characters import character_drafting, character_files, character_na
 
 CHARACTERS = {character_name(spec): spec for spec in config["characters"]}
 ARKIT_CHARACTERS = [name for name, spec in CHARACTERS.items() if character_drafting(spec) == "arkit"]
+
+
+def sculpts_manifest(character):
+    return f"{RESULTS}/manifests/sculpts/{character}.tsv"
 
 
 def character_inputs(wildcards):

@@ -7,6 +7,9 @@ rule sculpt:
         character=character_inputs,
     output:
         sculpts=f"{RESULTS}/characters/{{character}}/sculpts.npz",
+        # the batch rules read the sculpts through this one-line manifest: Snakemake records
+        # the checksum of a job's every input once for each of its outputs (11 MB x 100s)
+        listing=sculpts_manifest("{character}"),
         sheet=f"{RESULTS}/characters/{{character}}/sculpt_sheet.png",
         request=directory(f"{RESULTS}/characters/{{character}}/sculpt_request"),
     params:

@@ -55,8 +55,18 @@ def preview_manifest(character, batch):
     return f"{RESULTS}/manifests/preview/{character}/{batch}.tsv"
 
 
+def sources_manifest(batch):
+    return f"{RESULTS}/manifests/sources/{batch}.tsv"
+
+
 def _source_files(ids):
-    return [str(p) for u in ids for p in (UTTERANCES[u].audio, UTTERANCES[u].textgrid) if p is not None]
+    """'<id>.audio' / '<id>.textgrid' -> path, for the utterances of a batch that have files."""
+    return {
+        f"{u}.{kind}": str(path)
+        for u in ids
+        for kind, path in (("audio", UTTERANCES[u].audio), ("textgrid", UTTERANCES[u].textgrid))
+        if path is not None
+    }
 
 
 # Real videos shown beside the character (held-out clips, the sheet's video column).
@@ -85,6 +95,31 @@ def _animate_outputs(character, batch, ids):
 
 
 for _batch, _ids in UTTERANCE_BATCHES.items():
+    _sources = _source_files(_ids)
+
+    if _sources:
+
+        rule:
+            """A batch's audio and TextGrid files, listed with their digests. Snakemake records
+            the checksum of every input of a job once for each of its outputs: the alignment
+            job, with three outputs an utterance, reads its sources through this list instead."""
+            name:
+                f"sources_{_batch}"
+            input:
+                list(_sources.values()),
+            output:
+                sources_manifest(_batch),
+            params:
+                sources=_sources,
+            localrule: True
+            log:
+                f"{RESULTS}/logs/sources/{_batch}.log",
+            run:
+                from lipsync.batches import write_manifest
+
+                write_manifest(output[0], list(params.sources), {"file": list(params.sources.values())})
+                with open(log[0], "w") as fh:
+                    fh.write(f"{len(params.sources)} files listed in {output[0]}\n")
 
     rule:
         """A batch of utterances: phone timings and the audio of each (forced alignment,
@@ -92,7 +127,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
         name:
             f"align_utterances_{_batch}"
         input:
-            _source_files(_ids),
+            sources=sources_manifest(_batch) if _sources else [],
         output:
             # the manifest first: Snakemake looks for a requested file among a rule's outputs
             # in order, and the manifest is what later rules ask for
@@ -121,7 +156,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 alignments=align_manifest(_batch),
                 model=f"{RESULTS}/model/{_character}/phonemes.json",
                 smoothing=f"{RESULTS}/model/{_character}/smoothing.json",
-                sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
+                sculpts=sculpts_manifest(_character),
             output:
                 **_animate_outputs(_character, _batch, _ids),
             params:
@@ -150,7 +185,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 input:
                     animation=animate_manifest(_character, _batch),
                     alignments=align_manifest(_batch),
-                    sculpts=f"{RESULTS}/characters/{_character}/sculpts.npz",
+                    sculpts=sculpts_manifest(_character),
                     videos=list(_reference_videos(_ids).values()),
                 output:
                     manifest=preview_manifest(_character, _batch),

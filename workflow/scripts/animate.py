@@ -26,11 +26,12 @@ with logged(snakemake.log[0]) as log:
     model = PhonemeModel.load(inp.model)
     lam = json.loads(open(inp.smoothing).read())["lambda"]
     fps = float(opts["fps"])
-    sculpts = load_sculpts(inp.sculpts)
+    (sculpts_path,) = (entry["sculpts"] for entry in read_manifest(inp.sculpts).values())
+    sculpts = load_sculpts(sculpts_path)
     ik = build_meshik(sculpts)  # factored once for the whole batch
     names = sculpt_names(len(sculpts["sculpts"]))
     blendshapes = dict(zip(names, sculpts["sculpts"])) if export["blendshapes"] else None
-    hashes = {"characterHash": file_hash(inp.sculpts), "modelHash": file_hash(inp.model)}
+    hashes = {"characterHash": file_hash(sculpts_path), "modelHash": file_hash(inp.model)}
     for k, utt in enumerate(params.ids):
         alignment = read_textgrid(alignments[utt]["textgrid"])
         weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)

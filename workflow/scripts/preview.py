@@ -10,7 +10,8 @@ from lipsync.usd_export import read_metadata, read_points
 
 with logged(snakemake.log[0]) as log:
     opts = snakemake.params.preview
-    sculpts = load_sculpts(snakemake.input.sculpts)
+    (sculpts_path,) = (entry["sculpts"] for entry in read_manifest(snakemake.input.sculpts).values())
+    sculpts = load_sculpts(sculpts_path)
     # frame the face (the iBUG-68 landmarks) rather than the whole head, so the mouth is large
     face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:

@@ -1,5 +1,6 @@
 """Rule sculpt: key-shapes + character -> sculpts NPZ, sculpt sheet, sculpt request folder."""
 
+from lipsync.batches import write_manifest
 from lipsync.characters import load_character
 from lipsync.drafting import character_sculpts, draft_sculpts
 from lipsync.keyshapes import load_keyshapes
@@ -20,3 +21,4 @@ with logged(snakemake.log[0]) as log:
     )
     save_sculpts(snakemake.output.sculpts, character, sculpts, refined, keyshapes.neutral_index_,
                  weights=weights, names=names)
+    write_manifest(snakemake.output.listing, [snakemake.wildcards.character], {"sculpts": [snakemake.output.sculpts]})
