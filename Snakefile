@@ -35,12 +35,15 @@ include: "workflow/rules/report.smk"
 
 
 def final_outputs():
-    # the report depends on every batch's manifests, and so on every file of every batch
-    # (the weight exports among them)
+    # The report depends on every batch's manifest, which lists the batch's per-utterance
+    # files. Snakemake reruns a job only for missing files that something asks for, and asking
+    # for all of them costs it a search per file in DAG building (seconds per 10,000s): so
+    # only files missing from batches that ran are asked for, and such a batch is rerun.
     return [
         rules.report.output[0],
         rules.keyshapes.output.metrics,
         *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
+        *missing_batch_files(),
     ]
 
 

@@ -124,6 +124,19 @@ def test_adding_an_utterance_runs_jobs_for_it_only(pipeline_run, tmp_path):
                                    f"preview_line_extra__{CHARACTER}"]), jobs
 
 
+@pytest.mark.parametrize("kind, path, rerun", [
+    ("usd", "usd/{character}/line_text.usdc", ("animate", "preview", "report")),
+    ("textgrid", "utterances/grid_bbaf2n.TextGrid", ("align_utterances", "animate", "preview", "report")),
+])
+def test_deleting_a_per_utterance_file_reruns_its_batch(pipeline_run, kind, path, rerun):
+    # the report reads the batch manifests, not the files; the missing file is asked for
+    deleted = pipeline_run.results / path.format(character=CHARACTER)
+    with restored(deleted):
+        deleted.unlink()
+        counts, out = _dry(pipeline_run)
+    assert counts == {rule: 1 for rule in rerun}, out[-3000:]
+
+
 def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run, tmp_path):
     run = pipeline_run
     work = tmp_path / "work"

@@ -94,6 +94,20 @@ def _animate_outputs(character, batch, ids):
     return outputs
 
 
+def missing_batch_files():
+    """Per-utterance files missing from batches that ran (whose manifest exists)."""
+    def missing(manifest, files):
+        return [] if not os.path.exists(manifest) else [f for f in files if not os.path.exists(f)]
+
+    for batch, ids in UTTERANCE_BATCHES.items():
+        yield from missing(align_manifest(batch), [f(u) for u in ids for f in (utterance_textgrid, utterance_wav)])
+        for character in CHARACTERS:
+            outputs = _animate_outputs(character, batch, ids)
+            yield from missing(outputs.pop("manifest"), [f for files in outputs.values() for f in files])
+            if config["preview"]["enabled"]:
+                yield from missing(preview_manifest(character, batch), [preview_path(character, u) for u in ids])
+
+
 for _batch, _ids in UTTERANCE_BATCHES.items():
     _sources = _source_files(_ids)
 
