@@ -43,6 +43,7 @@ def final_outputs():
         rules.report.output[0],
         rules.keyshapes.output.metrics,
         *expand(f"{RESULTS}/crossmap/{{character}}/crossmap.metrics.json", character=CHARACTERS),
+        *expand(f"{RESULTS}/characters/{{character}}/sculpt_request", character=CHARACTERS),
         *missing_batch_files(),
     ]
 

@@ -46,6 +46,7 @@ def test_run_went_through_every_rule(pipeline_run):
     ran = {rule_kind(line.split()[-1].rstrip(":")) for line in pipeline_run.stdout.splitlines()
            if re.match(r"^(local)?rule \w+:$", line.strip())}
     assert ran >= {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights", "sculpt",
+                   "sculpt_request",
                    "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "sources",
                    "align_utterances", "animate", "preview", "evaluate", "report"}
 
@@ -71,7 +72,7 @@ def test_utterances_ran_as_one_batch(pipeline_run):
     assert animated["line_text"]["usd"].endswith(f"usd/{CHARACTER}/line_text.usdc")
     # the jobs that are not cached write Snakemake benchmark files (wall time, memory)
     for bench in (f"align_utterances/{batch}", f"animate/{CHARACTER}/{batch}", f"preview/{CHARACTER}/{batch}",
-                  f"sculpt/{CHARACTER}", "fit_weights", "report"):
+                  f"sculpt_request/{CHARACTER}", "fit_weights", "report"):
         header, row = (pipeline_run.results / "benchmarks" / f"{bench}.tsv").read_text().splitlines()[:2]
         assert header.split("\t")[0] == "s" and float(row.split("\t")[0]) > 0, bench
     logs = pipeline_run.results / "logs"

@@ -84,8 +84,8 @@ def test_editing_a_sculpt_reruns_crossmapping_onwards(pipeline_run):
         lines[k] = f"v {x + 0.05:.6f} {y:.6f} {z:.6f}\n"
         obj.write_text("".join(lines))
         counts, out = _dry(pipeline_run)
-    assert counts == {"sculpt": 1, "crossmap": 1, "phoneme_model": 1, "choose_lambda": 1, "evaluate": 1,
-                      "animate": 1, "preview": 1, "report": 1}, out[-3000:]
+    assert counts == {"sculpt": 1, "sculpt_request": 1, "crossmap": 1, "phoneme_model": 1, "choose_lambda": 1,
+                      "evaluate": 1, "animate": 1, "preview": 1, "report": 1}, out[-3000:]
 
 
 def test_snapshot_package_comes_first_on_the_path(pipeline_run):
@@ -145,6 +145,8 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
         "extract_frames": [f"frames/{c}.{ext}" for c in run.clips for ext in ("npz", "wav")],
         "keyshapes": ["keyshapes/keyshapes.npz", "keyshapes/keyshapes.contact_sheet.png",
                       "keyshapes/keyshapes.metrics.json"],
+        "sculpt": [f"characters/{CHARACTER}/{name}" for name in ("sculpts.npz", "drafts.npz", "sculpt_sheet.png")]
+        + [f"manifests/sculpts/{CHARACTER}.tsv"],
         "crossmap": [f"crossmap/{CHARACTER}/crossmap.npz", f"crossmap/{CHARACTER}/crossmap.metrics.json"],
         "align_phonemes": [f"alignment/{c}.{ext}" for c in run.clips for ext in ("TextGrid", "labels.tsv")],
         "phoneme_model": [f"model/{CHARACTER}/phonemes.json", f"model/{CHARACTER}/phonemes.png"],
@@ -161,11 +163,11 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
     # retrieved, not recomputed: the cached jobs' logs stay empty (Snakemake only creates them)
     logs = work / "results" / "logs"
     for log in [*(logs / "extract_frames").glob("*.log"), *(logs / "align_phonemes").glob("*.log"),
-                logs / "keyshapes.log", logs / "crossmap" / f"{CHARACTER}.log",
+                logs / "keyshapes.log", logs / "sculpt" / f"{CHARACTER}.log", logs / "crossmap" / f"{CHARACTER}.log",
                 logs / "phoneme_model" / f"{CHARACTER}.log", logs / "choose_lambda" / f"{CHARACTER}.log",
                 logs / "evaluate" / f"{CHARACTER}.log"]:
         assert not log.exists() or log.stat().st_size == 0, log
-    assert (logs / "sculpt" / f"{CHARACTER}.log").stat().st_size > 0  # a job that did run logs
+    assert (logs / "fit_weights.log").stat().st_size > 0  # a job that did run logs
     assert "Moving output file" not in proc.stdout  # nothing new stored
 
 

@@ -20,6 +20,10 @@ RULE_MODULES = {
         "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
         "landmarks", "keyshapes", "features", "data", "batches", "atomic",
     ),
+    "sculpt_request": (
+        "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
+        "landmarks", "keyshapes", "features", "data", "atomic",
+    ),
     "crossmap": ("crossmap", "sculpts", "meshik", "meshik_kernels", "deformation", "meshes", "blendfit", "atomic"),
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
     "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "batches", "atomic"),
