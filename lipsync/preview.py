@@ -177,8 +177,9 @@ def frames_at_rate(path, fps, n_frames):
     Yields
     ------
     (H, W, 3) uint8
-        RGB frames, ``n_frames`` of them while the video lasts (its last frame shows for one
-        video frame period); a shorter video ends the iteration early, and
+        RGB frames, ``n_frames`` of them while the video lasts (its last frame is the nearest
+        until 1.5 video frame periods after it starts); a shorter video ends the iteration
+        early, and
         :func:`write_preview` holds one missing frame and reports a longer shortfall.
 
     Raises
