@@ -140,22 +140,17 @@ def make_preview(path, renderer, points, fps, audio_path=None, real_frames=None,
 def video_frames(path):
     """Yield the frames of a video file as (H, W, 3) uint8 RGB arrays.
 
+    The frames of :func:`lipsync.video.iter_frames`, without their times.
+
     Raises
     ------
     InputError
-        When the file cannot be opened or has no video stream.
+        When the file cannot be opened, has no video stream or cannot be decoded.
     """
-    import av
+    from lipsync.video import iter_frames
 
-    try:
-        container = av.open(str(path))
-    except Exception as exc:
-        raise InputError(f"video file unreadable ({exc})", path) from None
-    with container:
-        if not container.streams.video:
-            raise InputError("file has no video stream", path)
-        for frame in container.decode(video=0):
-            yield frame.to_ndarray(format="rgb24")
+    for _, frame in iter_frames(path):
+        yield frame
 
 
 def frames_at_rate(path, fps, n_frames):
