@@ -9,7 +9,8 @@ REPO = Path(__file__).resolve().parents[1]
 SNAKEMAKE = Path(sys.executable).with_name("snakemake")
 
 
-def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, timeout=1800, src=REPO, env=None):
+def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, timeout=1800, src=REPO, env=None,
+                  profile="default"):
     """Run ``snakemake`` on the project's Snakefile with ``workdir`` as working directory.
 
     Parameters
@@ -29,6 +30,8 @@ def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, 
         The folder holding the Snakefile and profiles (default: this repository).
     env : dict, optional
         More environment variables.
+    profile : str
+        The profile under ``src/profiles`` (``default`` or ``slurm``).
 
     Returns
     -------
@@ -41,7 +44,7 @@ def run_snakemake(workdir, *args, config_file=None, check=True, cache_dir=None, 
     full_env.update(env or {})
     cmd = [
         str(SNAKEMAKE), "--snakefile", str(src / "Snakefile"), "--directory", str(workdir),
-        "--profile", str(src / "profiles" / "default"), "--cores", "2",
+        "--profile", str(src / "profiles" / profile), "--cores", "2",
     ]
     # targets before --configfile: Snakemake would read them as more config files
     cmd += list(args)

@@ -1,6 +1,7 @@
 # SLURM cluster runs: `snakemake --profile profiles/slurm` (needs snakemake-executor-plugin-slurm,
-# installed with the project). Resources per rule (the per-batch utterance rules set
-# theirs in workflow/rules/utterances.smk); adjust partition/account to your site, e.g.
+# installed with the project). Resources per rule (the per-batch rules, whose names carry
+# their batch, set theirs in workflow/rules/extract_frames.smk and utterances.smk); adjust
+# partition/account to your site, e.g.
 #   default-resources: [slurm_partition=short, slurm_account=myproject]
 executor: slurm
 jobs: 100
@@ -16,9 +17,6 @@ default-resources:
   runtime: 30
   cpus_per_task: 1
 set-resources:
-  extract_frames:
-    mem_mb: 3000
-    runtime: 20
   keyshapes:
     mem_mb: 12000
     runtime: 60

@@ -19,6 +19,10 @@ for _batch, _clips in CLIP_BATCHES.items():
             clips=_clips,
             code=code_hash("extract_frames"),
             tracking=settings("tracking"),
+        resources:
+            # per-batch rules have per-batch names, so the cluster profile cannot name them
+            mem_mb=3000,
+            runtime=20,
         log:
             f"{RESULTS}/logs/extract_frames/{_batch}.log",
         script:
