@@ -45,7 +45,7 @@ def build_meshik(sculpts_file):
     )
 
 
-def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
+def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30, threads=1):
     """MeshIK weights of every frame of one clip.
 
     Parameters
@@ -58,6 +58,8 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
         NNLS weights of the clip; rows of NaN mark invalid frames.
     tol, max_iter
         Gauss-Newton stopping (:meth:`lipsync.meshik.MeshIK.solve`).
+    threads : int
+        MeshIK's threads (1: :func:`crossmap_clips` runs processes side by side instead).
 
     Returns
     -------
@@ -84,7 +86,8 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30):
         return out
     controls = sculpts_file["controls"]
     targets = control_targets(W[valid], sculpts_file["sculpts"], controls, int(sculpts_file["neutral_index"]))
-    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=False)
+    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=False,
+                      threads=threads)
     out["weights"][valid] = result.weights
     out["iterations"][valid] = result.iterations
     out["control_error"][valid] = result.control_error

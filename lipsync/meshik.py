@@ -33,11 +33,12 @@ Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
 frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
 frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
-computed. Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's right-hand-side
-layout. Large work arrays are kept per thread and reused (fresh ones cost page faults), so one
-MeshIK must not run two calls at once in one thread (it never does by itself); BLAS runs on one
-thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored
-after the call).
+computed; the segments are shared out over ``threads`` threads (the kernels and BLAS products
+run without the GIL). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's
+right-hand-side layout. Large work arrays are kept per thread and reused (fresh ones cost page
+faults), so one MeshIK must not run two calls at once in one thread (it never does by
+itself); BLAS runs on one thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve`
+(process-wide setting, restored after the call).
 """
 
 import contextlib
@@ -384,7 +385,7 @@ class MeshIK:
         return np.linalg.lstsq(A, Y, rcond=None)[0].T
 
     def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=None, chunk=8,
-              return_points=True, raise_on_failure=False, sequence=True, secant=True):
+              return_points=True, raise_on_failure=False, sequence=True, secant=True, threads=2):
         """MeshIK: weights and meshes whose control vertices sit exactly on the targets.
 
         Minimises ``sum_t a_t ||D_t(x) - M_t(w) B_t||^2`` over ``x`` and ``w`` with
@@ -428,6 +429,12 @@ class MeshIK:
             The gradient is exact, so this changes the path, not the minimum; it needs
             far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
             Schur complement (the reference path).
+        threads : int
+            Threads that share the segments (``sequence=True``) or the chunks out; the
+            kernels and matrix products run without the GIL, the solver's calls hold it (so
+            processes, as :func:`lipsync.crossmap.crossmap_clips` uses, scale better). Each
+            frame follows the same path whatever the number of threads: the results agree to
+            round-off (matrix products of other widths).
 
         Returns
         -------
@@ -435,10 +442,10 @@ class MeshIK:
         """
         with _single_threaded_blas():
             return self._solve(control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
-                               raise_on_failure, sequence, secant)
+                               raise_on_failure, sequence, secant, threads)
 
     def _solve(self, control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
-               raise_on_failure, sequence, secant):
+               raise_on_failure, sequence, secant, threads):
         n, K = self.n_vertices, self.n_examples
         if refresh is None:
             refresh = 10 if sequence else 5
@@ -481,31 +488,49 @@ class MeshIK:
         energy = np.zeros(T)
         points = np.empty((T, n, 3)) if return_points else None
         err = np.zeros(T)
+        threads = max(1, int(threads))
         if sequence:
             # step j solves frame j of every segment; each segment carries its last solution
-            # and Schur complement to its next frame
+            # and Schur complement to its next frame; the threads share the segments out
             nseg = max(1, min(chunk, T))
             starts = np.linspace(0, T, nseg + 1).astype(np.int64)
             lengths = np.diff(starts)
             W_seg = np.zeros((nseg, K))
             H_seg = np.zeros((nseg, K, K))
-            batches = []
-            for j in range(int(lengths.max())):
-                slots = np.nonzero(lengths > j)[0]
-                batches.append((starts[slots] + j, slots, j > 0))
+            work = []
+            for group in np.array_split(np.arange(nseg), min(threads, nseg)):
+                batches = []
+                for j in range(int(lengths[group].max())):
+                    slots = group[lengths[group] > j]
+                    batches.append((starts[slots] + j, slots, j > 0))
+                work.append(batches)
         else:
             batches = [(np.arange(i0, min(T, i0 + chunk)), None, False)
                        for i0 in range(0, T, chunk)]
-        for sl, slots, carry in batches:
-            out = self._gauss_newton(system, W[sl], base[sl], D, LfCD, DLD, fixed_ids, tol, max_iter,
-                                     refresh, W_prev=W_seg[slots] if carry else None,
-                                     H0=H_seg[slots] if carry else None, secant=secant)
-            W[sl], x, iters[sl], conv[sl], energy[sl], H = out
-            if slots is not None:
-                W_seg[slots], H_seg[slots] = W[sl], H
-            err[sl] = np.linalg.norm(x[ids].transpose(2, 0, 1) - Yt[sl], axis=2).max(axis=1)
-            if return_points:
-                points[sl] = x.transpose(2, 0, 1)
+            work = [batches[i::threads] for i in range(min(threads, len(batches)))]
+
+        def run(batches):
+            for sl, slots, carry in batches:
+                out = self._gauss_newton(system, W[sl], base[sl], D, LfCD, DLD, fixed_ids, tol, max_iter,
+                                         refresh, W_prev=W_seg[slots] if carry else None,
+                                         H0=H_seg[slots] if carry else None, secant=secant)
+                W[sl], x, iters[sl], conv[sl], energy[sl], H = out
+                if slots is not None:
+                    W_seg[slots], H_seg[slots] = W[sl], H
+                err[sl] = np.linalg.norm(x[ids].transpose(2, 0, 1) - Yt[sl], axis=2).max(axis=1)
+                if return_points:
+                    points[sl] = x.transpose(2, 0, 1)
+
+        if len(work) == 1:
+            run(work[0])
+        else:  # the threads write disjoint frames (and segments); this one keeps its buffers
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(len(work) - 1) as pool:
+                pending = [pool.submit(run, batches) for batches in work[1:]]
+                run(work[0])
+                for done in pending:
+                    done.result()
         if raise_on_failure and not conv.all():
             raise ConvergenceError(f"MeshIK did not converge in {max_iter} iterations for "
                                    f"{int((~conv).sum())} of {T} frames; raise max_iter or tol")

@@ -271,6 +271,21 @@ def test_sequence_path_matches_reference_path_on_small_mesh(rotated_grid):
         assert_allclose(other.weights, ref.weights, atol=1e-7)
 
 
+@pytest.mark.parametrize("sequence", [True, False])
+def test_solve_threads_follow_the_same_path(rotated_grid, sequence):
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(13, 4, seed=8)
+    truth = mk.blend(w)
+    controls = np.array([3, 17, 30, 44, 58])
+    one = mk.solve(controls, truth[:, controls], chunk=4, sequence=sequence)
+    for threads in (2, 3, 8):
+        many = mk.solve(controls, truth[:, controls], chunk=4, sequence=sequence, threads=threads)
+        assert np.array_equal(many.iterations, one.iterations)
+        assert_allclose(many.weights, one.weights, rtol=0, atol=1e-12)
+        assert_allclose(many.points, one.points, rtol=0, atol=1e-12)
+        assert_allclose(many.energy, one.energy, rtol=1e-8, atol=1e-18)
+
+
 def test_bfgs_update_satisfies_secant_equation_and_skips_negative_curvature():
     rng = np.random.default_rng(6)
     A = rng.normal(size=(3, 5, 5))

@@ -146,6 +146,7 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
     _, t_factor = _timed(mk.solve, controls, targets[:1])  # warm-up + control-set factorisation
     res, t_solve = _timed(mk.solve, controls, targets)
     c_solve = _CPU[0]
+    res_1, t_solve_1 = _timed(mk.solve, controls, targets, threads=1)
     n_gn = min(30, solve_frames)
     res_gn, t_gn = _timed(mk.solve, controls, targets[:n_gn], refresh=1)
     n_ref = min(ref_frames, solve_frames)
@@ -155,14 +156,14 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
                       max_iter=100)
     fast_sub = mk.solve(controls, targets[:n_ref])
     per_frame = lambda c: {k: v / n_ref for k, v in c.items()}  # noqa: E731
-    counts_fast = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref])))
+    counts_fast = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref], threads=1)))
     counts_ref = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref], sequence=False,
-                                                           secant=False)))
+                                                           secant=False, threads=1)))
     werr = np.abs(res.weights - weights[:solve_frames]).max(axis=1)
     perr = np.linalg.norm(res.points - pts[:solve_frames], axis=2).max(axis=1)
     w_lin = mk.linear_weights(controls, targets)
     prof_frames = min(64, solve_frames)
-    profile = _profile(lambda: mk.solve(controls, targets[:prof_frames]))
+    profile = _profile(lambda: mk.solve(controls, targets[:prof_frames], threads=1))  # cProfile sees one thread
     profile_blend = _profile(lambda: mk.blend(weights[:64]), top=6)
     out = {
         "vertices": len(V), "triangles": len(F), "active_triangles": int(len(mk.active_)),
@@ -176,7 +177,9 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "meshik_first_call_s (factorisation + 1 frame)": t_factor,
         "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
         "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
-        "meshik_settings": "defaults: tol=1e-4, chunk=8, sequence=True, secant=True, refresh=10",
+        "meshik_settings": "defaults: tol=1e-4, chunk=8, sequence=True, secant=True, refresh=10, threads=2",
+        "meshik_1_thread": {"ms_per_frame": 1e3 * t_solve_1 / solve_frames, "fps": solve_frames / t_solve_1,
+                            "max_weight_difference_to_2_threads": float(np.abs(res_1.weights - res.weights).max())},
         "meshik_per_frame_counts": counts_fast,
         "reference_path": {
             "settings": "sequence=False, secant=False, refresh=5 (the previous implementation), first frames",
