@@ -328,14 +328,16 @@ class MeshIK:
         return lin + (self.rest_V[self.anchors_][:, :, None] if base is None else base.transpose(1, 2, 0))
 
     # -- public API ----------------------------------------------------------------------
-    def blend(self, weights, chunk=32, threads=2):
+    def blend(self, weights, chunk=8, threads=2):
         """Nonlinear blend with given weights: one Poisson solve per frame.
 
         Parameters
         ----------
         weights : (T, K) or (K,) float
         chunk : int
-            Frames solved together (memory ~ chunk * n * 50 bytes).
+            Frames solved together (memory ~ chunk * n * 50 bytes). The solver's time per
+            column grows with the columns (cache): on the ICT head 4-8 frames (12-24
+            columns) were fastest, 32 frames 1.25x slower.
         threads : int
             2: build the next chunk's right-hand sides (numba, without the GIL) in a worker
             thread while this chunk is solved (the solver holds the GIL); 1: all in this thread.
