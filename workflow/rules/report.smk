@@ -24,6 +24,8 @@ rule report:
     params:
         code=code_hash("report"),
         characters=list(CHARACTERS),
+        # the character of each animation (and preview) manifest, in their order
+        manifest_characters=[c for c in CHARACTERS for b in UTTERANCE_BATCHES],
         utterances={u.id: (u.text or u.transcript or "") for u in UTTERANCES.values()},
         shown=REPORT_TRAJECTORIES,
         bench_dir=f"{RESULTS}/bench",

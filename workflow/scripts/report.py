@@ -29,12 +29,10 @@ with logged(snakemake.log[0]):
     # the batch manifests (per character, then per batch) list every USD file and preview; the
     # page only links them, so their digests are not checked (that would read every file of the run)
     def listed(manifests, kind):
-        per_character = len(manifests) // len(characters)
         files = {}
-        for i, character in enumerate(characters):
-            for path in manifests[i * per_character:(i + 1) * per_character]:
-                for utt, entry in read_manifest(path, check=False).items():
-                    files[character, utt] = entry[kind]
+        for character, path in zip(par.manifest_characters, manifests, strict=True):
+            for utt, entry in read_manifest(path, check=False).items():
+                files[character, utt] = entry[kind]
         return files
 
     usd = listed(inp.animation, "usd")
