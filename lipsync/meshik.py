@@ -26,8 +26,8 @@ tolerance buys little and is not used.)
 
 Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass of
 :func:`lipsync.meshik_kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
-side), one Poisson solve of 3 columns (cholespy, ~0.8-1.2 ms a column on the ICT head, flat in
-the number of columns) and one pass of :func:`lipsync.meshik_kernels.residual` (energy and
+side), one Poisson solve of 3 columns (cholespy, ~0.9 ms a column on the ICT head when 12-24
+columns are solved together, ~1.25 ms at 96) and one pass of :func:`lipsync.meshik_kernels.residual` (energy and
 gradient from the per-triangle residual; the sums over examples are BLAS products). A
 Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
