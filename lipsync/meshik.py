@@ -26,15 +26,16 @@ tolerance buys little and is not used.)
 
 Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass of
 :func:`lipsync.meshik_kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
-side), one Poisson solve of 3 columns (cholespy, ~0.9 ms a column on the ICT head when 12-24
-columns are solved together, ~1.25 ms at 96) and one pass of :func:`lipsync.meshik_kernels.residual` (energy and
-gradient from the per-triangle residual; the sums over examples are BLAS products). A
+side), one Poisson solve of 3 columns (:class:`lipsync.sparse_cholesky.SparseCholesky`: on the
+ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
+pass of :func:`lipsync.meshik_kernels.residual` (energy and gradient from the per-triangle
+residual; the sums over examples are BLAS products). A
 Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
 frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
 frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
-computed; the segments are shared out over ``threads`` threads (the kernels and BLAS products
-run without the GIL). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's
+computed; the segments are shared out over ``threads`` threads (the kernels, the solves and
+the BLAS products run without the GIL). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's
 right-hand-side layout. Large work arrays are kept per thread and reused (fresh ones cost page
 faults), so one MeshIK must not run two calls at once in one thread (it never does by
 itself); BLAS runs on one thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve`
@@ -52,39 +53,10 @@ from scipy.sparse.csgraph import connected_components
 from lipsync import deformation as dg
 from lipsync import meshik_kernels as kern
 from lipsync.errors import ConvergenceError, InputError
+from lipsync.sparse_cholesky import SparseCholesky
 
 # numba probes TBB first and warns that this machine's TBB is too old, then uses OpenMP
 warnings.filterwarnings("ignore", message="The TBB threading layer requires")
-
-
-class _Factor:
-    """Sparse Cholesky of an SPD matrix, solving many right-hand sides (cholespy, scipy fallback)."""
-
-    def __init__(self, A):
-        A = sp.csr_matrix(A)
-        self.n = A.shape[0]
-        try:
-            import cholespy
-
-            coo = A.tocoo()
-            self._chol = cholespy.CholeskySolverD(
-                self.n, coo.row.astype(np.int32), coo.col.astype(np.int32),
-                coo.data.astype(np.float64), cholespy.MatrixType.COO)
-            self.backend = "cholespy"
-        except ImportError:  # pragma: no cover - cholespy is a pinned dependency
-            import scipy.sparse.linalg as sla
-
-            self._lu = sla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A")
-            self.backend = "scipy"
-
-    def solve(self, b):
-        """Solve for ``b`` of shape (n,) or (n, r)."""
-        b = np.ascontiguousarray(b, dtype=np.float64)
-        if self.backend == "cholespy":
-            x = np.empty_like(b)
-            self._chol.solve(b, x)
-            return x
-        return self._lu.solve(b)
 
 
 def _bfgs(H, s, y):
@@ -134,7 +106,7 @@ class _System:
         Lr = L[self.free]
         self.L_fC = Lr[:, self.fixed].tocsr()
         self.L_C = L[self.fixed].tocsr()
-        self.factor = _Factor(Lr[:, self.free])
+        self.factor = SparseCholesky(Lr[:, self.free])
 
 
 #: A frame also stops when its next (model) step is below this fraction of ``tol``.
@@ -155,6 +127,21 @@ def _single_threaded_blas():
         except ImportError:  # pragma: no cover
             _BLAS.append(None)
     return contextlib.nullcontext() if _BLAS[0] is None else _BLAS[0].limit(limits=1, user_api="blas")
+
+
+def _run_shared(run, parts):
+    """``run(part)`` for every part, the first in this thread (which keeps its work arrays), the
+    others in worker threads; the parts must write disjoint outputs."""
+    if len(parts) == 1:
+        run(parts[0])
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(len(parts) - 1) as pool:
+        pending = [pool.submit(run, part) for part in parts[1:]]
+        run(parts[0])
+        for done in pending:
+            done.result()
 
 
 def _check_finite(a, what, path=None):
@@ -309,16 +296,17 @@ class MeshIK:
         St = self._buffer("St", (ma, len(W), 12)) if want_state else np.empty((1, 1, 12))
         Yt = np.matmul(self._E2, W.T, out=self._buffer("Yt", (ma * 9, len(W)))).reshape(ma, 9, len(W))
         rhs, _ = kern.blend_rhs(Yt, W.sum(axis=1), self._tri, self._coef, self._area, self._g0, St,
-                                want_state)
+                                want_state, self._buffer("rhs", (self.n_vertices, 3, len(W))))
         return rhs, St
 
-    def _poisson(self, system, rhs, fixed_pos):
+    def _poisson(self, system, rhs, fixed_pos, x=None):
         """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
         T = rhs.shape[2]
-        nf, nc = len(system.free), len(system.fixed)
-        b = rhs[system.free].reshape(nf, 3 * T) - system.L_fC @ fixed_pos.reshape(nc, 3 * T)
-        x = np.empty((self.n_vertices, 3, T))
-        x[system.free] = system.factor.solve(b).reshape(nf, 3, T)
+        n, nf, nc = self.n_vertices, len(system.free), len(system.fixed)
+        x = np.empty((n, 3, T)) if x is None else x
+        system.factor.solve_rows(rhs.reshape(n, 3 * T), system.free, x.reshape(n, 3 * T),
+                                 minus=system.L_fC @ fixed_pos.reshape(nc, 3 * T),
+                                 work=self._buffer("solve", (nf * 3 * T,)))
         x[system.fixed] = fixed_pos
         return x
 
@@ -328,20 +316,18 @@ class MeshIK:
         return lin + (self.rest_V[self.anchors_][:, :, None] if base is None else base.transpose(1, 2, 0))
 
     # -- public API ----------------------------------------------------------------------
-    def blend(self, weights, chunk=8, threads=2):
+    def blend(self, weights, chunk=16, threads=2):
         """Nonlinear blend with given weights: one Poisson solve per frame.
 
         Parameters
         ----------
         weights : (T, K) or (K,) float
         chunk : int
-            Frames solved together (memory ~ chunk * n * 50 bytes). The solver's time per
-            column grows with the columns (cache): on the ICT head 4-8 frames (12-24
-            columns) were fastest, 32 frames 1.25x slower.
+            Frames solved together (memory ~ chunk * n * 100 bytes a thread). On the ICT
+            head 16-48 frames gave the same speed, 8 frames 0.9x, 4 frames 0.7x.
         threads : int
-            2: build the next chunk's right-hand sides (numba, without the GIL) in a worker
-            thread while this chunk is solved (the solver holds the GIL); 1: all in this thread.
-            The results are identical.
+            Threads that share the chunks out (the kernels and the solver run without the
+            GIL). The results are identical.
 
         Returns
         -------
@@ -353,25 +339,18 @@ class MeshIK:
     def _blend(self, weights, chunk, threads):
         W = self._check_weights(weights)
         out = np.empty((len(W), self.n_vertices, 3))
-        sysb = self._blend_system
         D = self._anchor_delta()
-        starts = range(0, len(W), chunk)
-        if threads > 1 and len(starts) > 1:
-            from concurrent.futures import ThreadPoolExecutor
+        starts = list(range(0, len(W), chunk))
 
-            with ThreadPoolExecutor(1) as pool:
-                pending = pool.submit(self._rhs, W[:chunk])
-                for i in starts:
-                    rhs = pending.result()[0]
-                    if i + chunk < len(W):
-                        pending = pool.submit(self._rhs, W[i + chunk:i + 2 * chunk])
-                    Wc = W[i:i + chunk]
-                    out[i:i + chunk] = self._poisson(sysb, rhs, self._fixed_positions(Wc, D)).transpose(2, 0, 1)
-            return out
-        for i in starts:
-            Wc = W[i:i + chunk]
-            rhs, _ = self._rhs(Wc)
-            out[i:i + chunk] = self._poisson(sysb, rhs, self._fixed_positions(Wc, D)).transpose(2, 0, 1)
+        def run(my_starts):
+            for i in my_starts:
+                Wc = W[i:i + chunk]
+                rhs, _ = self._rhs(Wc)
+                x = self._poisson(self._blend_system, rhs, self._fixed_positions(Wc, D),
+                                  self._buffer("x", (self.n_vertices, 3, len(Wc))))
+                out[i:i + chunk] = x.transpose(2, 0, 1)
+
+        _run_shared(run, [starts[i::threads] for i in range(min(max(1, int(threads)), len(starts)))])
         return out
 
     def linear_blend(self, weights):
@@ -386,7 +365,7 @@ class MeshIK:
         Y = targets.reshape(len(targets), -1).T
         return np.linalg.lstsq(A, Y, rcond=None)[0].T
 
-    def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=None, chunk=8,
+    def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=None, chunk=16,
               return_points=True, raise_on_failure=False, sequence=True, secant=True, threads=2):
         """MeshIK: weights and meshes whose control vertices sit exactly on the targets.
 
@@ -417,7 +396,9 @@ class MeshIK:
             with the exact gradient; 0: only at the start and after shortened steps).
             Default: 10 with ``sequence=True`` (the BFGS-updated model rarely needs it), else 5.
         chunk : int
-            Frames processed together (memory ~ chunk * (n + 6 m) * K * 16 bytes).
+            Frames processed together (memory ~ chunk * (n + 6 m) * K * 16 bytes): with
+            ``sequence=True`` the number of segments. On the ICT head 16 gave 1.1-1.15x the
+            frames a second of 8 (one or two threads), 24 no more than 16.
         return_points : bool
             Also return the meshes.
         raise_on_failure : bool
@@ -433,10 +414,10 @@ class MeshIK:
             Schur complement (the reference path).
         threads : int
             Threads that share the segments (``sequence=True``) or the chunks out; the
-            kernels and matrix products run without the GIL, the solver's calls hold it (so
-            processes, as :func:`lipsync.crossmap.crossmap_clips` uses, scale better). Each
-            frame follows the same path whatever the number of threads: the results agree to
-            round-off (matrix products of other widths).
+            kernels, solves and matrix products run without the GIL (the bookkeeping between
+            them holds it, so processes, as :func:`lipsync.crossmap.crossmap_clips` uses,
+            scale better). Each frame follows the same path whatever the number of threads:
+            the results agree to round-off (matrix products of other widths).
 
         Returns
         -------
@@ -523,16 +504,7 @@ class MeshIK:
                 if return_points:
                     points[sl] = x.transpose(2, 0, 1)
 
-        if len(work) == 1:
-            run(work[0])
-        else:  # the threads write disjoint frames (and segments); this one keeps its buffers
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(len(work) - 1) as pool:
-                pending = [pool.submit(run, batches) for batches in work[1:]]
-                run(work[0])
-                for done in pending:
-                    done.result()
+        _run_shared(run, work)
         if raise_on_failure and not conv.all():
             raise ConvergenceError(f"MeshIK did not converge in {max_iter} iterations for "
                                    f"{int((~conv).sum())} of {T} frames; raise max_iter or tol")

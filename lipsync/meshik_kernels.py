@@ -16,8 +16,8 @@ Loops run triangles outside, frames inside: a vertex's ``(3, T)`` block is touch
 triangle.
 
 The kernels are serial and release the GIL: on the shared 2-core machine numba's thread
-pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` overlaps them with the
-solver in a second thread instead.
+pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
+:meth:`~lipsync.meshik.MeshIK.solve` share frames out over threads instead.
 """
 
 import numpy as np
@@ -80,24 +80,26 @@ def _blend_one(W, f, e, y):
 
 
 @njit(cache=True, nogil=True)
-def blend_rhs(Yt, s, tri, coef, area, g0, St, want_state):
-    """``G^T A M(w) B`` (n, 3, T) and ``sum_t a_t |M B|^2`` (T,) over the active triangles.
+def blend_rhs(Yt, s, tri, coef, area, g0, St, want_state, rhs):
+    """``G^T A M(w) B`` (n, 3, T) into ``rhs`` and ``sum_t a_t |M B|^2`` (T,), active triangles.
 
     ``Yt (ma, 9, T)``: the blends (:func:`blend`); ``coef (ma, 2, 3)``: the area-weighted
     gradient coefficients; the static triangles add ``s_f g0`` (g0 (n, 3), s (T,) the weight
-    sums). Fills ``St`` if ``want_state``.
+    sums). Fills ``St`` if ``want_state``. A triangle's targets are computed for all frames
+    first, so its scatter into ``rhs`` runs over contiguous frames.
     """
     ma, T = Yt.shape[0], Yt.shape[2]
     n = g0.shape[0]
-    rhs = np.empty((n, 3, T))
     for v in range(n):
         for c in range(3):
             for f in range(T):
                 rhs[v, c, f] = g0[v, c] * s[f]
     fwf = np.zeros(T)
     R = np.empty((3, 3))
+    m = np.empty((3, 2, T))
     for t in range(ma):
         y = Yt[t]
+        at = area[t]
         for f in range(T):
             r0, r1, r2 = y[0, f], y[1, f], y[2, f]
             t2 = r0 * r0 + r1 * r1 + r2 * r2
@@ -112,9 +114,15 @@ def blend_rhs(Yt, s, tri, coef, area, g0, St, want_state):
                 if want_state:
                     St[t, f, 6 + 2 * c] = m0
                     St[t, f, 7 + 2 * c] = m1
-                fwf[f] += area[t] * (m0 * m0 + m1 * m1)
-                for l in range(3):
-                    rhs[tri[t, l], c, f] += coef[t, 0, l] * m0 + coef[t, 1, l] * m1
+                fwf[f] += at * (m0 * m0 + m1 * m1)
+                m[c, 0, f] = m0
+                m[c, 1, f] = m1
+        for l in range(3):
+            v = tri[t, l]
+            c0, c1 = coef[t, 0, l], coef[t, 1, l]
+            for c in range(3):
+                for f in range(T):
+                    rhs[v, c, f] += c0 * m[c, 0, f] + c1 * m[c, 1, f]
     return rhs, fwf
 
 

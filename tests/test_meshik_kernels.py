@@ -53,7 +53,7 @@ def test_blend_rhs_matches_numpy_reference(random_blend):
     g0 = np.random.default_rng(12).normal(size=(n, 3))
     Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, W.shape[1]) @ W.T).reshape(ma, 9, T)
     St = np.empty((ma, T, 12))
-    rhs, fwf = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, St, True)
+    rhs, fwf = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, St, True, np.empty((n, 3, T)))
     ref = np.einsum("v c, t -> v c t", g0, W.sum(1))
     for t in range(ma):
         for l in range(3):
@@ -62,7 +62,8 @@ def test_blend_rhs_matches_numpy_reference(random_blend):
     assert_allclose(fwf, np.einsum("t,ftcj,ftcj->f", area, M, M), rtol=1e-12)
     assert_allclose(St[:, :, 6:].reshape(ma, T, 3, 2).transpose(1, 0, 2, 3), M, atol=1e-12)
     # without the state, the same right-hand sides
-    rhs2, _ = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, np.empty((1, 1, 12)), False)
+    rhs2, _ = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, np.empty((1, 1, 12)), False,
+                             np.empty((n, 3, T)))
     assert np.array_equal(rhs2, rhs)
 
 
@@ -74,7 +75,8 @@ def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
     x = rng.normal(size=(n, 3, T))
     Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K) @ W.T).reshape(ma, 9, T)
     St = np.empty((ma, T, 12))
-    kern.blend_rhs(Yt, W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True)
+    kern.blend_rhs(Yt, W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True,
+                   np.empty((n, 3, T)))
     E, Z = kern.residual(St, x, tri, g, area, np.empty((ma, 9, T)))
     grad = Z.reshape(-1, T).T @ Et.transpose(0, 2, 1).reshape(-1, K)
     Dx = np.einsum("mjl,mlcf->fmcj", g, x[tri])  # (T, m, 3, 2)

@@ -94,13 +94,14 @@ def _profile(fn, top=10):
 def _solver_counts(fn):
     """Run fn counting Poisson right-hand-side columns, Schur complements and frame evaluations."""
     from lipsync import meshik
+    from lipsync.sparse_cholesky import SparseCholesky
 
     counts = {"solver_columns": 0, "schur_complements": 0, "evaluations": 0}
-    solve, hessian, evaluate = meshik._Factor.solve, meshik.MeshIK._hessian, meshik.MeshIK._evaluate
+    solve, hessian, evaluate = SparseCholesky.solve_rows, meshik.MeshIK._hessian, meshik.MeshIK._evaluate
 
-    def counting_solve(self, b):
-        counts["solver_columns"] += 1 if b.ndim == 1 else b.shape[1]
-        return solve(self, b)
+    def counting_solve(self, src, *args, **kw):
+        counts["solver_columns"] += src.shape[1]
+        return solve(self, src, *args, **kw)
 
     def counting_hessian(self, system, W, *args):
         counts["schur_complements"] += len(W)
@@ -110,12 +111,12 @@ def _solver_counts(fn):
         counts["evaluations"] += len(W)
         return evaluate(self, system, W, *args)
 
-    meshik._Factor.solve, meshik.MeshIK._hessian = counting_solve, counting_hessian
+    SparseCholesky.solve_rows, meshik.MeshIK._hessian = counting_solve, counting_hessian
     meshik.MeshIK._evaluate = counting_evaluate
     try:
         fn()
     finally:
-        meshik._Factor.solve, meshik.MeshIK._hessian, meshik.MeshIK._evaluate = solve, hessian, evaluate
+        SparseCholesky.solve_rows, meshik.MeshIK._hessian, meshik.MeshIK._evaluate = solve, hessian, evaluate
     return counts
 
 
@@ -177,7 +178,7 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "meshik_first_call_s (factorisation + 1 frame)": t_factor,
         "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
         "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
-        "meshik_settings": "defaults: tol=1e-4, chunk=8, sequence=True, secant=True, refresh=10, threads=2",
+        "meshik_settings": "defaults: tol=1e-4, chunk=16, sequence=True, secant=True, refresh=10, threads=2",
         "meshik_1_thread": {"ms_per_frame": 1e3 * t_solve_1 / solve_frames, "fps": solve_frames / t_solve_1,
                             "max_weight_difference_to_2_threads": float(np.abs(res_1.weights - res.weights).max())},
         "meshik_per_frame_counts": counts_fast,

@@ -1,0 +1,244 @@
+"""Sparse Cholesky factorisation ``P A P^T = L L^T`` of an SPD matrix, solving many right-hand sides.
+
+:class:`SparseCholesky` orders the matrix by nested dissection (METIS, through pymetis), factors
+it with an up-looking simplicial Cholesky (Davis, *Direct Methods for Sparse Linear Systems*,
+2006, ch. 4) and solves all right-hand sides of a call in one pass over ``L``: every entry of
+``L`` is read once per call and applied to a contiguous row of the right-hand sides, so the
+cost per column falls as columns are added (the pass is bound by streaming ``L``). The numba
+kernels release the GIL, so threads solving different right-hand sides run in parallel.
+
+On the ICT-FaceKit head's Poisson system (25,865 unknowns) ``L`` has about 0.5 M nonzeros.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from lipsync.errors import InputError
+
+
+@njit(cache=True, nogil=True)
+def _etree(Ap, Ai, n):
+    """Elimination tree of a symmetric matrix given by its upper triangle (CSC)."""
+    parent = np.full(n, -1, dtype=np.int64)
+    ancestor = np.full(n, -1, dtype=np.int64)
+    for k in range(n):
+        for p in range(Ap[k], Ap[k + 1]):
+            i = Ai[p]
+            while i != -1 and i < k:
+                nxt = ancestor[i]
+                ancestor[i] = k
+                if nxt == -1:
+                    parent[i] = k
+                i = nxt
+    return parent
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _ereach(Ap, Ai, k, parent, stack, mark):
+    """Pattern of row k of L (columns < k) into ``stack[top:]`` in topological order."""
+    n = len(parent)
+    top = n
+    mark[k] = k
+    for p in range(Ap[k], Ap[k + 1]):
+        i = Ai[p]
+        if i > k:
+            continue
+        length = 0
+        while mark[i] != k:
+            stack[length] = i
+            length += 1
+            mark[i] = k
+            i = parent[i]
+        while length > 0:
+            length -= 1
+            top -= 1
+            stack[top] = stack[length]
+    return top
+
+
+@njit(cache=True, nogil=True)
+def _column_counts(Ap, Ai, parent, n):
+    counts = np.ones(n, dtype=np.int64)
+    stack = np.empty(n, dtype=np.int64)
+    mark = np.full(n, -1, dtype=np.int64)
+    for k in range(n):
+        top = _ereach(Ap, Ai, k, parent, stack, mark)
+        for q in range(top, n):
+            counts[stack[q]] += 1
+    return counts
+
+
+@njit(cache=True, nogil=True)
+def _factor(Ap, Ai, Ax, parent, Lp):
+    """Up-looking Cholesky: columns of L in CSC (rows ascending, diagonal first).
+
+    Returns the column at which the matrix was found not positive definite, or -1.
+    """
+    n = len(parent)
+    Li = np.empty(Lp[n], dtype=np.int64)
+    Lx = np.empty(Lp[n])
+    nxt = Lp[:n].copy()
+    x = np.zeros(n)
+    stack = np.empty(n, dtype=np.int64)
+    mark = np.full(n, -1, dtype=np.int64)
+    for k in range(n):
+        top = _ereach(Ap, Ai, k, parent, stack, mark)
+        for p in range(Ap[k], Ap[k + 1]):
+            if Ai[p] <= k:
+                x[Ai[p]] = Ax[p]
+        d = x[k]
+        x[k] = 0.0
+        for q in range(top, n):
+            i = stack[q]
+            lki = x[i] / Lx[Lp[i]]
+            x[i] = 0.0
+            for p in range(Lp[i] + 1, nxt[i]):
+                x[Li[p]] -= Lx[p] * lki
+            d -= lki * lki
+            Li[nxt[i]] = k
+            Lx[nxt[i]] = lki
+            nxt[i] += 1
+        if not d > 0.0:
+            return Li, Lx, k
+        Li[nxt[k]] = k
+        Lx[nxt[k]] = np.sqrt(d)
+        nxt[k] += 1
+    return Li, Lx, -1
+
+
+@njit(cache=True, nogil=True)
+def _solve(Lp, Li, Lx, dinv, src, src_rows, minus, minus_rows, out, out_rows, work):
+    """``work = src[src_rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[out_rows] = z``.
+
+    ``minus`` is (n, r) or (0, r) for none. The right-hand sides of an unknown are one
+    contiguous row, so each entry of L is loaded once and applied to all r columns.
+    """
+    n = len(Lp) - 1
+    r = src.shape[1]
+    for j in range(n):
+        s = src_rows[j]
+        for c in range(r):
+            work[j, c] = src[s, c]
+    if minus.shape[0]:
+        for j in range(n):
+            s = minus_rows[j]
+            for c in range(r):
+                work[j, c] -= minus[s, c]
+    for j in range(n):
+        dj = dinv[j]
+        for c in range(r):
+            work[j, c] *= dj
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            i = Li[p]
+            v = Lx[p]
+            for c in range(r):
+                work[i, c] -= v * work[j, c]
+    acc = np.empty(r)
+    for j in range(n - 1, -1, -1):
+        for c in range(r):
+            acc[c] = work[j, c]
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            i = Li[p]
+            v = Lx[p]
+            for c in range(r):
+                acc[c] -= v * work[i, c]
+        dj = dinv[j]
+        for c in range(r):
+            out[out_rows[j], c] = acc[c] * dj
+            work[j, c] = acc[c] * dj
+
+
+def nested_dissection(A):
+    """Fill-reducing ordering of the symmetric sparse matrix ``A`` (n, n): permutation (n,) int."""
+    import pymetis
+
+    G = sp.csr_matrix(A, copy=True)
+    G.setdiag(0)
+    G.eliminate_zeros()
+    G.sort_indices()
+    if G.nnz == 0:
+        return np.arange(A.shape[0], dtype=np.int64)
+    adjacency = pymetis.CSRAdjacency(G.indptr.astype(np.int32), G.indices.astype(np.int32))
+    perm = pymetis.nested_dissection(adjacency)
+    # pymetis returns (perm, iperm); perm[i] is the original index of the i-th pivot
+    return np.asarray(perm[0], dtype=np.int64)
+
+
+class SparseCholesky:
+    """``A = P^T L L^T P`` for a sparse symmetric positive definite ``A``.
+
+    Parameters
+    ----------
+    A : (n, n) sparse matrix
+        Symmetric positive definite; only its upper triangle is read.
+    perm : (n,) int, optional
+        Pivot order (``perm[i]`` = the original index of the i-th pivot); default
+        :func:`nested_dissection`.
+    name : str, optional
+        Named in the error when ``A`` is not positive definite.
+
+    Attributes
+    ----------
+    n : int
+    perm_ : (n,) int
+    nnz_ : int
+        Nonzeros of ``L``.
+    L_ : (n, n) scipy.sparse.csc_matrix
+    """
+
+    def __init__(self, A, perm=None, name=None):
+        A = sp.csr_matrix(A)
+        n = A.shape[0]
+        if A.ndim != 2 or A.shape != (n, n):
+            raise InputError(f"the matrix must be square, got {A.shape}", name)
+        self.n = n
+        self.perm_ = nested_dissection(A) if perm is None else np.asarray(perm, dtype=np.int64)
+        Ap_ = sp.triu(A[self.perm_][:, self.perm_], format="csc")
+        Ap_.sort_indices()
+        Ap, Ai, Ax = Ap_.indptr.astype(np.int64), Ap_.indices.astype(np.int64), Ap_.data.astype(np.float64)
+        self._parent = _etree(Ap, Ai, n)
+        counts = _column_counts(Ap, Ai, self._parent, n)
+        self._Lp = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._Li, self._Lx, bad = _factor(Ap, Ai, Ax, self._parent, self._Lp)
+        if bad >= 0:
+            raise InputError(f"matrix is not positive definite (pivot {bad}, row {self.perm_[bad]})", name)
+        self.nnz_ = int(self._Lp[-1])
+        self._Li = self._Li.astype(np.int32)
+        self._dinv = 1.0 / self._Lx[self._Lp[:-1]]
+
+    @property
+    def L_(self):
+        """The factor ``L`` (n, n) as a scipy CSC matrix: ``A[perm_][:, perm_] = L L^T``."""
+        return sp.csc_matrix((self._Lx, self._Li, self._Lp), shape=(self.n, self.n))
+
+    def solve(self, b):
+        """Solve ``A x = b`` for b (n,) or (n, r): x of b's shape."""
+        b = np.asarray(b, dtype=np.float64)
+        if b.shape[0] != self.n:
+            raise InputError(f"right-hand side has {b.shape[0]} rows, the matrix has {self.n}")
+        b2 = b.reshape(self.n, -1)
+        x = np.empty(b2.shape)
+        self.solve_rows(b2, np.arange(self.n), x)
+        return x.reshape(b.shape)
+
+    def solve_rows(self, src, rows, out, minus=None, work=None):
+        """Solve ``A x = src[rows] - minus`` and write ``out[rows] = x``, without copies around it.
+
+        Parameters
+        ----------
+        src, out : (N, r) float, C-contiguous
+            Arrays holding the right-hand sides and receiving the solution in the rows
+            ``rows`` (e.g. the free vertices of all vertices).
+        rows : (n,) int
+            Row of ``src``/``out`` of each unknown.
+        minus : (n, r) float, C-contiguous, optional
+            Subtracted from the right-hand sides (rows in unknown order).
+        work : (n * r,) float, optional
+            Scratch space (reused by callers to save page faults).
+        """
+        r = src.shape[1]
+        picked = np.asarray(rows, dtype=np.int64)[self.perm_]
+        m = np.zeros((0, r)) if minus is None else minus
+        w = np.empty((self.n, r)) if work is None else work[:self.n * r].reshape(self.n, r)
+        _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, picked, w)
