@@ -291,12 +291,12 @@ class MeshIK:
     # Per-frame vertex arrays are vertex-major (n, 3, T): the layout the solver takes as
     # right-hand sides (n, 3T), so no transposes between the kernels and the solves.
     def _rhs(self, W, want_state=False):
-        """G^T A M(w) B over all vertices (n, 3, T); and the blend state (ma, T, 12) if wanted."""
+        """G^T A M(w) B over all vertices (n, 3, T); and the blend state (ma, 12, T) if wanted."""
         ma = len(self.active_)
-        St = self._buffer("St", (ma, len(W), 12)) if want_state else np.empty((1, 1, 12))
-        Yt = np.matmul(self._E2, W.T, out=self._buffer("Yt", (ma * 9, len(W)))).reshape(ma, 9, len(W))
-        rhs, _ = kern.blend_rhs(Yt, W.sum(axis=1), self._tri, self._coef, self._area, self._g0, St,
-                                want_state, self._buffer("rhs", (self.n_vertices, 3, len(W))))
+        St = self._buffer("St", (ma, 12, len(W))) if want_state else np.empty((1, 12, 1))
+        rhs, _ = kern.blend_rhs(self._E2, np.ascontiguousarray(W.T), W.sum(axis=1), self._tri, self._coef,
+                                self._area, self._g0, St, want_state,
+                                self._buffer("rhs", (self.n_vertices, 3, len(W))))
         return rhs, St
 
     def _poisson(self, system, rhs, fixed_pos, x=None):
@@ -515,9 +515,7 @@ class MeshIK:
         n = self.n_vertices
         rhs, St = self._rhs(W, want_state=True)
         x = self._poisson(system, rhs, self._fixed_positions(W, D, base))
-        Z = self._buffer("Z", (len(self.active_), 9, len(W)))
-        E, Z = kern.residual(St, x, self._tri, self._g, self._area, Z)
-        grad = Z.reshape(-1, len(W)).T @ self._E2
+        E, grad = kern.residual(St, x, self._tri, self._g, self._area, self._E2)
         Es, gs = kern.static_residual(x, W.sum(axis=1), self._s_tri, self._s_g, self._s_area, self._s_B)
         # the fixed vertices move with w (anchors follow the linear blend): their residual force
         gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids]

@@ -6,14 +6,16 @@ data per component. The blends of all frames, ``Yt (ma, 9, T)`` (blended rotatio
 and stretch ``S(w) B`` per triangle and frame), are one BLAS product ``E2 @ W.T``, and so is the
 contraction of :func:`residual`'s output with the examples (scalar loops over K inside the
 kernels were slower on the ICT head). Per-frame vertex arrays are vertex-major ``(n, 3, T)``
-(the solver's right-hand-side layout). The per-triangle, per-frame state ``St (ma, T, 12)``
+(the solver's right-hand-side layout). The per-triangle, per-frame state ``St (ma, 12, T)``
 holds ``r`` (3), the Rodrigues coefficients ``a, b, c`` (3) and ``Q = R(r) S(w) B`` (3x2,
 row-major): what :func:`residual` needs, so the coefficients are computed once per evaluation.
 Triangle-major layouts keep a triangle's frames together (frame-major per-triangle data,
 read triangle by triangle, cost TLB misses: 1.7x slower measured).
 
-Loops run triangles outside, frames inside: a vertex's ``(3, T)`` block is touched once per
-triangle.
+Loops run triangles outside, frames inside, and every per-triangle quantity is contiguous over
+the frames, so the frame loops are branch-free straight-line code the compiler vectorises
+(the rare rotations beyond the series' range are fixed up in a separate loop): 1.3-1.7x
+faster than one frame at a time on the ICT head.
 
 The kernels are serial and release the GIL: on the shared 2-core machine numba's thread
 pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
@@ -22,6 +24,10 @@ pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
 
 import numpy as np
 from numba import njit
+
+#: Triangles whose blends are formed (and whose gradient terms are summed) per matrix product:
+#: 256 triangles x 9 x 16 frames is 0.3 MB, within the cache.
+TRIANGLE_BLOCK = 256
 
 #: Below this squared angle (rad^2) the Rodrigues coefficients come from their Taylor series,
 #: truncated where the next term is below 1e-19 (exact in double precision); above, from
@@ -80,93 +86,155 @@ def _blend_one(W, f, e, y):
 
 
 @njit(cache=True, nogil=True)
-def blend_rhs(Yt, s, tri, coef, area, g0, St, want_state, rhs):
+def blend_rhs(E2, Wt, s, tri, coef, area, g0, St, want_state, rhs):
     """``G^T A M(w) B`` (n, 3, T) into ``rhs`` and ``sum_t a_t |M B|^2`` (T,), active triangles.
 
-    ``Yt (ma, 9, T)``: the blends (:func:`blend`); ``coef (ma, 2, 3)``: the area-weighted
-    gradient coefficients; the static triangles add ``s_f g0`` (g0 (n, 3), s (T,) the weight
-    sums). Fills ``St`` if ``want_state``. A triangle's targets are computed for all frames
-    first, so its scatter into ``rhs`` runs over contiguous frames.
+    ``E2 (ma*9, K)`` the examples, ``Wt (K, T)`` the weights (the blends ``E2 @ Wt`` are formed
+    block by block, :data:`TRIANGLE_BLOCK` triangles at a time, so they stay in cache);
+    ``coef (ma, 2, 3)``: the area-weighted gradient coefficients; the static triangles add
+    ``s_f g0`` (g0 (n, 3), s (T,) the weight sums). Fills ``St`` if ``want_state``. A
+    triangle's targets are computed for all frames first, so its scatter into ``rhs`` runs
+    over contiguous frames.
     """
-    ma, T = Yt.shape[0], Yt.shape[2]
+    ma, T = tri.shape[0], Wt.shape[1]
     n = g0.shape[0]
     for v in range(n):
         for c in range(3):
             for f in range(T):
                 rhs[v, c, f] = g0[v, c] * s[f]
     fwf = np.zeros(T)
-    R = np.empty((3, 3))
-    m = np.empty((3, 2, T))
-    for t in range(ma):
-        y = Yt[t]
-        at = area[t]
-        for f in range(T):
-            r0, r1, r2 = y[0, f], y[1, f], y[2, f]
-            t2 = r0 * r0 + r1 * r1 + r2 * r2
-            a, b, c3 = rodrigues(t2)
-            _fill(R, a, b, r0, r1, r2, t2)
-            if want_state:
-                St[t, f, 0], St[t, f, 1], St[t, f, 2] = r0, r1, r2
-                St[t, f, 3], St[t, f, 4], St[t, f, 5] = a, b, c3
-            for c in range(3):
-                m0 = R[c, 0] * y[3, f] + R[c, 1] * y[5, f] + R[c, 2] * y[7, f]
-                m1 = R[c, 0] * y[4, f] + R[c, 1] * y[6, f] + R[c, 2] * y[8, f]
-                if want_state:
-                    St[t, f, 6 + 2 * c] = m0
-                    St[t, f, 7 + 2 * c] = m1
-                fwf[f] += at * (m0 * m0 + m1 * m1)
-                m[c, 0, f] = m0
-                m[c, 1, f] = m1
-        for l in range(3):
-            v = tri[t, l]
-            c0, c1 = coef[t, 0, l], coef[t, 1, l]
-            for c in range(3):
-                for f in range(T):
-                    rhs[v, c, f] += c0 * m[c, 0, f] + c1 * m[c, 1, f]
+    scratch = np.empty((12, T))
+    for t0 in range(0, ma, TRIANGLE_BLOCK):
+        t1 = min(ma, t0 + TRIANGLE_BLOCK)
+        Yb = np.dot(E2[9 * t0:9 * t1], Wt).reshape((t1 - t0, 9, T))
+        for t in range(t0, t1):
+            _blend_triangle(Yb[t - t0], t, tri, coef, area, St, want_state, rhs, fwf, scratch)
     return rhs, fwf
 
 
-@njit(cache=True, nogil=True)
-def residual(St, x, tri, g, area, Z):
-    """Energy ``sum a |D(x) - Q|^2`` (T,) and ``Z (ma, 9, T)`` over the active triangles.
+@njit(cache=True, inline="always")
+def _blend_triangle(y, t, tri, coef, area, St, want_state, rhs, fwf, scratch):
+    T = y.shape[1]
+    at = area[t]
+    st = St[t] if want_state else scratch
+    cf = st[3:6]
+    m = st[6:12]
+    for f in range(T):
+        t2 = y[0, f] * y[0, f] + y[1, f] * y[1, f] + y[2, f] * y[2, f]
+        a, b, c3 = _series(t2)
+        cf[0, f] = a
+        cf[1, f] = b
+        cf[2, f] = c3
+    for f in range(T):
+        t2 = y[0, f] * y[0, f] + y[1, f] * y[1, f] + y[2, f] * y[2, f]
+        if t2 >= SERIES_T2:
+            cf[0, f], cf[1, f], cf[2, f] = rodrigues(t2)
+    for f in range(T):
+        r0, r1, r2 = y[0, f], y[1, f], y[2, f]
+        t2 = r0 * r0 + r1 * r1 + r2 * r2
+        a, b = cf[0, f], cf[1, f]
+        R00 = 1.0 + b * (r0 * r0 - t2)
+        R11 = 1.0 + b * (r1 * r1 - t2)
+        R22 = 1.0 + b * (r2 * r2 - t2)
+        R01 = -a * r2 + b * r0 * r1
+        R10 = a * r2 + b * r0 * r1
+        R02 = a * r1 + b * r0 * r2
+        R20 = -a * r1 + b * r0 * r2
+        R12 = -a * r0 + b * r1 * r2
+        R21 = a * r0 + b * r1 * r2
+        y3, y4, y5, y6, y7, y8 = y[3, f], y[4, f], y[5, f], y[6, f], y[7, f], y[8, f]
+        m00 = R00 * y3 + R01 * y5 + R02 * y7
+        m01 = R00 * y4 + R01 * y6 + R02 * y8
+        m10 = R10 * y3 + R11 * y5 + R12 * y7
+        m11 = R10 * y4 + R11 * y6 + R12 * y8
+        m20 = R20 * y3 + R21 * y5 + R22 * y7
+        m21 = R20 * y4 + R21 * y6 + R22 * y8
+        m[0, f], m[1, f], m[2, f], m[3, f], m[4, f], m[5, f] = m00, m01, m10, m11, m20, m21
+        fwf[f] += at * (m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11 + m20 * m20 + m21 * m21)
+    if want_state:
+        for i in range(3):
+            for f in range(T):
+                st[i, f] = y[i, f]
+    for l in range(3):
+        v = tri[t, l]
+        c0, c1 = coef[t, 0, l], coef[t, 1, l]
+        for c in range(3):
+            for f in range(T):
+                rhs[v, c, f] += c0 * m[2 * c, f] + c1 * m[2 * c + 1, f]
 
-    ``<dQ/dw_k, A (D(x) - Q)>`` is ``sum_t Et[t, k] . Z[t]`` (one matrix product, done by the
-    caller). ``St`` from :func:`blend_rhs`, ``x (n, 3, T)``, ``g (ma, 2, 3)`` the unweighted
-    coefficients; ``Z`` is filled.
+
+@njit(cache=True, nogil=True)
+def residual(St, x, tri, g, area, E2):
+    """Energy ``sum a |D(x) - Q|^2`` (T,) and ``grad (T, K)``, over the active triangles.
+
+    ``grad[f, k] = sum_t <dQ_t/dw_k, a_t (D_t(x) - Q_t)>``: per triangle the residual's
+    contraction ``z (9, T)`` with the derivatives of the blend, summed against the examples
+    ``E2 (ma*9, K)`` by one matrix product per :data:`TRIANGLE_BLOCK` triangles. ``St`` from
+    :func:`blend_rhs`, ``x (n, 3, T)``, ``g (ma, 2, 3)`` the unweighted coefficients.
     """
-    ma, T = St.shape[0], St.shape[1]
+    ma, T = St.shape[0], St.shape[2]
     energy = np.zeros(T)
-    R = np.empty((3, 3))
-    Jl = np.empty((3, 3))
-    e = np.empty((3, 2))
-    for t in range(ma):
-        at = area[t]
-        z9 = Z[t]
-        for f in range(T):
-            st = St[t, f]
-            r0, r1, r2 = st[0], st[1], st[2]
-            t2 = r0 * r0 + r1 * r1 + r2 * r2
-            _fill(R, st[3], st[4], r0, r1, r2, t2)
-            _fill(Jl, st[4], st[5], r0, r1, r2, t2)
-            for c in range(3):
-                for j in range(2):
-                    d = g[t, j, 0] * x[tri[t, 0], c, f] + g[t, j, 1] * x[tri[t, 1], c, f] \
-                        + g[t, j, 2] * x[tri[t, 2], c, f] - st[6 + 2 * c + j]
-                    energy[f] += at * d * d
-                    e[c, j] = at * d
-            q00, q01, q10, q11, q20, q21 = st[6], st[7], st[8], st[9], st[10], st[11]
-            # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
-            z0 = q10 * e[2, 0] - q20 * e[1, 0] + q11 * e[2, 1] - q21 * e[1, 1]
-            z1 = q20 * e[0, 0] - q00 * e[2, 0] + q21 * e[0, 1] - q01 * e[2, 1]
-            z2 = q00 * e[1, 0] - q10 * e[0, 0] + q01 * e[1, 1] - q11 * e[0, 1]
-            z9[0, f] = Jl[0, 0] * z0 + Jl[1, 0] * z1 + Jl[2, 0] * z2
-            z9[1, f] = Jl[0, 1] * z0 + Jl[1, 1] * z1 + Jl[2, 1] * z2
-            z9[2, f] = Jl[0, 2] * z0 + Jl[1, 2] * z1 + Jl[2, 2] * z2
-            # <R (S_k B), e> = <S_k B, R^T e>
-            for c in range(3):
-                for j in range(2):
-                    z9[3 + 2 * c + j, f] = R[0, c] * e[0, j] + R[1, c] * e[1, j] + R[2, c] * e[2, j]
-    return energy, Z
+    grad = np.zeros((T, E2.shape[1]))
+    zb = np.empty((TRIANGLE_BLOCK, 9, T))
+    for t0 in range(0, ma, TRIANGLE_BLOCK):
+        t1 = min(ma, t0 + TRIANGLE_BLOCK)
+        for t in range(t0, t1):
+            at = area[t]
+            st = St[t]
+            z9 = zb[t - t0]
+            v0, v1, v2 = tri[t, 0], tri[t, 1], tri[t, 2]
+            g00, g01, g02 = g[t, 0, 0], g[t, 0, 1], g[t, 0, 2]
+            g10, g11, g12 = g[t, 1, 0], g[t, 1, 1], g[t, 1, 2]
+            for f in range(T):
+                r0, r1, r2 = st[0, f], st[1, f], st[2, f]
+                t2 = r0 * r0 + r1 * r1 + r2 * r2
+                a, b, c3 = st[3, f], st[4, f], st[5, f]
+                R00 = 1.0 + b * (r0 * r0 - t2)
+                R11 = 1.0 + b * (r1 * r1 - t2)
+                R22 = 1.0 + b * (r2 * r2 - t2)
+                R01 = -a * r2 + b * r0 * r1
+                R10 = a * r2 + b * r0 * r1
+                R02 = a * r1 + b * r0 * r2
+                R20 = -a * r1 + b * r0 * r2
+                R12 = -a * r0 + b * r1 * r2
+                R21 = a * r0 + b * r1 * r2
+                J00 = 1.0 + c3 * (r0 * r0 - t2)
+                J11 = 1.0 + c3 * (r1 * r1 - t2)
+                J22 = 1.0 + c3 * (r2 * r2 - t2)
+                J01 = -b * r2 + c3 * r0 * r1
+                J10 = b * r2 + c3 * r0 * r1
+                J02 = b * r1 + c3 * r0 * r2
+                J20 = -b * r1 + c3 * r0 * r2
+                J12 = -b * r0 + c3 * r1 * r2
+                J21 = b * r0 + c3 * r1 * r2
+                x00, x01, x02 = x[v0, 0, f], x[v1, 0, f], x[v2, 0, f]
+                x10, x11, x12 = x[v0, 1, f], x[v1, 1, f], x[v2, 1, f]
+                x20, x21, x22 = x[v0, 2, f], x[v1, 2, f], x[v2, 2, f]
+                q00, q01, q10, q11, q20, q21 = st[6, f], st[7, f], st[8, f], st[9, f], st[10, f], st[11, f]
+                d00 = g00 * x00 + g01 * x01 + g02 * x02 - q00
+                d01 = g10 * x00 + g11 * x01 + g12 * x02 - q01
+                d10 = g00 * x10 + g01 * x11 + g02 * x12 - q10
+                d11 = g10 * x10 + g11 * x11 + g12 * x12 - q11
+                d20 = g00 * x20 + g01 * x21 + g02 * x22 - q20
+                d21 = g10 * x20 + g11 * x21 + g12 * x22 - q21
+                energy[f] += at * (d00 * d00 + d01 * d01 + d10 * d10 + d11 * d11 + d20 * d20 + d21 * d21)
+                e00, e01, e10, e11, e20, e21 = at * d00, at * d01, at * d10, at * d11, at * d20, at * d21
+                # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
+                z0 = q10 * e20 - q20 * e10 + q11 * e21 - q21 * e11
+                z1 = q20 * e00 - q00 * e20 + q21 * e01 - q01 * e21
+                z2 = q00 * e10 - q10 * e00 + q01 * e11 - q11 * e01
+                z9[0, f] = J00 * z0 + J10 * z1 + J20 * z2
+                z9[1, f] = J01 * z0 + J11 * z1 + J21 * z2
+                z9[2, f] = J02 * z0 + J12 * z1 + J22 * z2
+                # <R (S_k B), e> = <S_k B, R^T e>
+                z9[3, f] = R00 * e00 + R10 * e10 + R20 * e20
+                z9[4, f] = R00 * e01 + R10 * e11 + R20 * e21
+                z9[5, f] = R01 * e00 + R11 * e10 + R21 * e20
+                z9[6, f] = R01 * e01 + R11 * e11 + R21 * e21
+                z9[7, f] = R02 * e00 + R12 * e10 + R22 * e20
+                z9[8, f] = R02 * e01 + R12 * e11 + R22 * e21
+        grad += np.dot(zb[:t1 - t0].reshape(((t1 - t0) * 9, T)).T, E2[9 * t0:9 * t1])
+    return energy, grad
 
 
 @njit(cache=True, nogil=True)

@@ -2,10 +2,11 @@
 
 :class:`SparseCholesky` orders the matrix by nested dissection (METIS, through pymetis), factors
 it with an up-looking simplicial Cholesky (Davis, *Direct Methods for Sparse Linear Systems*,
-2006, ch. 4) and solves all right-hand sides of a call in one pass over ``L``: every entry of
-``L`` is read once per call and applied to a contiguous row of the right-hand sides, so the
-cost per column falls as columns are added (the pass is bound by streaming ``L``). The numba
-kernels release the GIL, so threads solving different right-hand sides run in parallel.
+2006, ch. 4) and solves the right-hand sides of a call in passes over ``L`` of up to
+:data:`COLUMN_BLOCK` columns: each entry of ``L`` is read once a pass and applied to a
+contiguous row of the right-hand sides, so the cost per column falls as columns are added (a
+pass is bound by streaming ``L``). The numba kernels release the GIL, so threads solving
+different right-hand sides run in parallel.
 
 On the ICT-FaceKit head's Poisson system (25,865 unknowns) ``L`` has about 0.5 M nonzeros.
 """
@@ -107,46 +108,55 @@ def _factor(Ap, Ai, Ax, parent, Lp):
     return Li, Lx, -1
 
 
+#: Right-hand sides solved per pass over L. Past ~50 the work array outgrows the cache: on the
+#: ICT head 0.39-0.50 ms a column at 48 columns, 0.63 at 180.
+COLUMN_BLOCK = 48
+
+
 @njit(cache=True, nogil=True)
 def _solve(Lp, Li, Lx, dinv, src, src_rows, minus, minus_rows, out, out_rows, work):
     """``work = src[src_rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[out_rows] = z``.
 
     ``minus`` is (n, r) or (0, r) for none. The right-hand sides of an unknown are one
-    contiguous row, so each entry of L is loaded once and applied to all r columns.
+    contiguous row of ``work``, so each entry of L is loaded once per block of columns and
+    applied to all of them.
     """
     n = len(Lp) - 1
     r = src.shape[1]
-    for j in range(n):
-        s = src_rows[j]
-        for c in range(r):
-            work[j, c] = src[s, c]
-    if minus.shape[0]:
+    for c0 in range(0, r, COLUMN_BLOCK):
+        rb = min(COLUMN_BLOCK, r - c0)
         for j in range(n):
-            s = minus_rows[j]
-            for c in range(r):
-                work[j, c] -= minus[s, c]
-    for j in range(n):
-        dj = dinv[j]
-        for c in range(r):
-            work[j, c] *= dj
-        for p in range(Lp[j] + 1, Lp[j + 1]):
-            i = Li[p]
-            v = Lx[p]
-            for c in range(r):
-                work[i, c] -= v * work[j, c]
-    acc = np.empty(r)
-    for j in range(n - 1, -1, -1):
-        for c in range(r):
-            acc[c] = work[j, c]
-        for p in range(Lp[j] + 1, Lp[j + 1]):
-            i = Li[p]
-            v = Lx[p]
-            for c in range(r):
-                acc[c] -= v * work[i, c]
-        dj = dinv[j]
-        for c in range(r):
-            out[out_rows[j], c] = acc[c] * dj
-            work[j, c] = acc[c] * dj
+            s = src_rows[j]
+            for c in range(rb):
+                work[j, c] = src[s, c0 + c]
+        if minus.shape[0]:
+            for j in range(n):
+                s = minus_rows[j]
+                for c in range(rb):
+                    work[j, c] -= minus[s, c0 + c]
+        for j in range(n):
+            dj = dinv[j]
+            for c in range(rb):
+                work[j, c] *= dj
+            for p in range(Lp[j] + 1, Lp[j + 1]):
+                i = Li[p]
+                v = Lx[p]
+                for c in range(rb):
+                    work[i, c] -= v * work[j, c]
+        acc = np.empty(rb)
+        for j in range(n - 1, -1, -1):
+            for c in range(rb):
+                acc[c] = work[j, c]
+            for p in range(Lp[j] + 1, Lp[j + 1]):
+                i = Li[p]
+                v = Lx[p]
+                for c in range(rb):
+                    acc[c] -= v * work[i, c]
+            dj = dinv[j]
+            o = out_rows[j]
+            for c in range(rb):
+                out[o, c0 + c] = acc[c] * dj
+                work[j, c] = acc[c] * dj
 
 
 def nested_dissection(A):
@@ -234,11 +244,12 @@ class SparseCholesky:
             Row of ``src``/``out`` of each unknown.
         minus : (n, r) float, C-contiguous, optional
             Subtracted from the right-hand sides (rows in unknown order).
-        work : (n * r,) float, optional
+        work : (n * min(r, COLUMN_BLOCK),) float, optional
             Scratch space (reused by callers to save page faults).
         """
         r = src.shape[1]
         picked = np.asarray(rows, dtype=np.int64)[self.perm_]
         m = np.zeros((0, r)) if minus is None else minus
-        w = np.empty((self.n, r)) if work is None else work[:self.n * r].reshape(self.n, r)
+        rb = min(r, COLUMN_BLOCK)
+        w = np.empty((self.n, rb)) if work is None else work[:self.n * rb].reshape(self.n, rb)
         _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, picked, w)

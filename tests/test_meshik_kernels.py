@@ -26,11 +26,12 @@ def test_rodrigues_series_and_trig_branches_agree_with_closed_forms():
     assert_allclose(got[~big], series, rtol=1e-15)
 
 
-@pytest.fixture(scope="module")
-def random_blend():
-    """Random examples with rotations up to 3 rad (both Rodrigues branches), random mesh data."""
+@pytest.fixture(scope="module", params=[40, 2 * kern.TRIANGLE_BLOCK + 37])
+def random_blend(request):
+    """Random examples with rotations up to 3 rad (both Rodrigues branches), random mesh data;
+    40 triangles (one block of the kernels) or several blocks with a partial last one."""
     rng = np.random.default_rng(11)
-    K, m, n, T = 5, 40, 60, 7
+    K, m, n, T = 5, request.param, 60, 7
     logs = random_rotations(rng, K * m, rng.uniform(0, 3.0, K * m)).reshape(K, m, 3)
     A = rng.normal(size=(K, m, 3, 3))
     S = np.eye(3) + 0.3 * (A + A.transpose(0, 1, 3, 2))
@@ -51,18 +52,18 @@ def test_blend_rhs_matches_numpy_reference(random_blend):
     T, ma = len(W), len(Et)
     coef = g * area[:, None, None]
     g0 = np.random.default_rng(12).normal(size=(n, 3))
-    Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, W.shape[1]) @ W.T).reshape(ma, 9, T)
-    St = np.empty((ma, T, 12))
-    rhs, fwf = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, St, True, np.empty((n, 3, T)))
+    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, W.shape[1]))
+    St = np.empty((ma, 12, T))
+    rhs, fwf = kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, coef, area, g0, St, True, np.empty((n, 3, T)))
     ref = np.einsum("v c, t -> v c t", g0, W.sum(1))
     for t in range(ma):
         for l in range(3):
             ref[tri[t, l]] += np.einsum("j,fcj->cf", coef[t, :, l], M[:, t])
     assert_allclose(rhs, ref, rtol=1e-12, atol=1e-12)
     assert_allclose(fwf, np.einsum("t,ftcj,ftcj->f", area, M, M), rtol=1e-12)
-    assert_allclose(St[:, :, 6:].reshape(ma, T, 3, 2).transpose(1, 0, 2, 3), M, atol=1e-12)
+    assert_allclose(St[:, 6:].reshape(ma, 3, 2, T).transpose(3, 0, 1, 2), M, atol=1e-12)
     # without the state, the same right-hand sides
-    rhs2, _ = kern.blend_rhs(Yt, W.sum(1), tri, coef, area, g0, np.empty((1, 1, 12)), False,
+    rhs2, _ = kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, coef, area, g0, np.empty((1, 12, 1)), False,
                              np.empty((n, 3, T)))
     assert np.array_equal(rhs2, rhs)
 
@@ -73,12 +74,11 @@ def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
     T, ma, K = len(W), len(Et), W.shape[1]
     rng = np.random.default_rng(13)
     x = rng.normal(size=(n, 3, T))
-    Yt = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K) @ W.T).reshape(ma, 9, T)
-    St = np.empty((ma, T, 12))
-    kern.blend_rhs(Yt, W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True,
+    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
+    St = np.empty((ma, 12, T))
+    kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True,
                    np.empty((n, 3, T)))
-    E, Z = kern.residual(St, x, tri, g, area, np.empty((ma, 9, T)))
-    grad = Z.reshape(-1, T).T @ Et.transpose(0, 2, 1).reshape(-1, K)
+    E, grad = kern.residual(St, x, tri, g, area, E2)
     Dx = np.einsum("mjl,mlcf->fmcj", g, x[tri])  # (T, m, 3, 2)
     M, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
     MB, dMB = M @ d["B"], np.einsum("tmkij,mjl->tmkil", dM, d["B"])

@@ -44,7 +44,7 @@ def test_nested_dissection_reduces_fill_against_the_natural_order():
     assert nd < 0.6 * natural
 
 
-@pytest.mark.parametrize("r", [1, 3, 24])
+@pytest.mark.parametrize("r", [1, 3, 24, 100])  # 100: more than one block of columns
 def test_solve_matches_scipy(r):
     A = grid_laplacian()
     b = np.random.default_rng(r).normal(size=(A.shape[0], r))
