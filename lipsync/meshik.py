@@ -29,17 +29,19 @@ Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``
 side), one Poisson solve of 3 columns (:class:`lipsync.sparse_cholesky.SparseCholesky`: on the
 ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
 pass of :func:`lipsync.meshik_kernels.residual` (energy and gradient from the per-triangle
-residual; the sums over examples are BLAS products). A
+residual; the sums over the examples are matrix products per block of triangles). A
 Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
 frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
 frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
-computed; the segments are shared out over ``threads`` threads (the kernels, the solves and
-the BLAS products run without the GIL). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's
-right-hand-side layout. Large work arrays are kept per thread and reused (fresh ones cost page
-faults), so one MeshIK must not run two calls at once in one thread (it never does by
-itself); BLAS runs on one thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve`
-(process-wide setting, restored after the call).
+computed. The chunks (blend) or segments (solve) are shared out over ``threads`` threads: the
+kernels, the solves and the BLAS products run without the GIL. On this 2-core machine two
+threads gave 1.8x one thread for the blend, 1.2x for MeshIK (memory bandwidth is shared: two
+processes did only 1.1x better than two threads). Per-frame vertex arrays are vertex-major
+``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept per thread and
+reused (fresh ones cost page faults), so one MeshIK must not run two calls at once in one
+thread (it never does by itself); BLAS runs on one thread during :meth:`MeshIK.blend` and
+:meth:`MeshIK.solve` (process-wide setting, restored after the call).
 """
 
 import contextlib

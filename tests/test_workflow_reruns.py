@@ -253,7 +253,8 @@ def test_code_hashes_cover_every_module_a_rule_runs():
     modules = _rule_modules()
     missing = {}
     for rule, (script, key) in sorted(rules.items()):
-        used = _module_closure(_lipsync_imports(script)) - NEUTRAL
+        # a listed module (e.g. one the script imports inside a function) brings its own imports
+        used = _module_closure(_lipsync_imports(script) | set(modules.get(key, ()))) - NEUTRAL
         lack = used - set(modules.get(key, ()))
         if lack:
             missing[f"{rule} (RULE_MODULES[{key!r}])"] = sorted(lack)

@@ -24,17 +24,21 @@ RULE_MODULES = {
         "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
         "landmarks", "keyshapes", "features", "data", "atomic",
     ),
-    "crossmap": ("crossmap", "sculpts", "meshik", "meshik_kernels", "deformation", "meshes", "blendfit", "atomic"),
+    "crossmap": (
+        "crossmap", "sculpts", "meshik", "meshik_kernels", "sparse_cholesky", "deformation", "meshes", "blendfit",
+        "atomic",
+    ),
     "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
     "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "batches", "atomic"),
     "animate": (
-        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "meshik_kernels", "deformation",
-        "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
+        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "meshik_kernels", "sparse_cholesky",
+        "deformation", "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
     ),
     "preview": ("render", "preview", "video", "usd_export", "sculpts", "meshes", "batches", "atomic"),
     "evaluate": (
         "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
-        "keyshapes", "features", "meshik", "meshik_kernels", "deformation", "meshes", "atomic",
+        "keyshapes", "features", "meshik", "meshik_kernels", "sparse_cholesky", "deformation", "meshes",
+        "atomic",
     ),
     "report": ("report", "alignment", "arpabet", "batches", "atomic"),
 }

@@ -9,7 +9,7 @@ import numpy as np
 from lipsync import __version__
 from lipsync.alignment import read_textgrid
 from lipsync.atomic import save_npz
-from lipsync.batches import read_manifest, write_manifest
+from lipsync.batches import read_manifest, read_single_file, write_manifest
 from lipsync.sculpts import load_sculpts
 from lipsync.crossmap import build_meshik
 from lipsync.phonemes import PhonemeModel
@@ -26,7 +26,7 @@ with logged(snakemake.log[0]) as log:
     model = PhonemeModel.load(inp.model)
     lam = json.loads(open(inp.smoothing).read())["lambda"]
     fps = float(opts["fps"])
-    (sculpts_path,) = (entry["sculpts"] for entry in read_manifest(inp.sculpts).values())
+    sculpts_path = read_single_file(inp.sculpts, "sculpts")
     sculpts = load_sculpts(sculpts_path)
     ik = build_meshik(sculpts)  # factored once for the whole batch
     names = sculpt_names(len(sculpts["sculpts"]))
