@@ -154,21 +154,3 @@ def read_manifest(path, check=True):
             entry[kind] = file
         rows[cells[0]] = entry
     return rows
-
-
-def read_single_file(path, kind):
-    """The one file of ``kind`` a one-row manifest lists (e.g. a character's sculpts NPZ).
-
-    Raises
-    ------
-    lipsync.errors.InputError
-        The manifest has other than one row or no ``kind`` column, or :func:`read_manifest`'s
-        checks fail.
-    """
-    rows = read_manifest(path)
-    if len(rows) != 1:
-        raise InputError(f"the manifest lists {len(rows)} entries, expected one", path)
-    (entry,) = rows.values()
-    if kind not in entry:
-        raise InputError(f"the manifest has no {kind!r} files (it lists {', '.join(entry)})", path)
-    return entry[kind]

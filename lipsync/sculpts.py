@@ -1,7 +1,8 @@
 """The sculpts file: one sculpt per key-shape with the character's topology, for cross-mapping.
 
-Written by the sculpt step (:func:`save_sculpts`), read by cross-mapping, animation, preview
-and evaluation (:func:`load_sculpts`). NPZ fields: ``sculpts`` (K, n, 3) float, ``faces``
+Written by the sculpt step (:func:`save_sculpts`, listed in a one-row manifest that
+:func:`sculpts_path` reads), read by cross-mapping, animation, preview and evaluation
+(:func:`load_sculpts`). NPZ fields: ``sculpts`` (K, n, 3) float, ``faces``
 (m, 3) int, ``rest`` (n, 3) float, ``face_vertex_counts`` (p,) int and
 ``face_vertex_indices`` (sum of counts,) int (the original polygons, for export), ``name``
 () str, ``landmarks`` (68,) int (iBUG-68 vertex ids, empty if unknown), ``anchors`` (a,)
@@ -47,6 +48,27 @@ def save_sculpts(path, character, sculpts, refined, neutral_index, weights=None,
              meters_per_unit=np.asarray(character.meters_per_unit),
              weights=np.zeros((len(sculpts), 0)) if weights is None else np.asarray(weights),
              weight_names=np.asarray(list(names), dtype=str))
+
+
+def sculpts_path(manifest):
+    """The sculpts NPZ that a character's sculpt manifest lists (one row, a ``sculpts`` column).
+
+    Raises
+    ------
+    InputError
+        The manifest has other than one row or no ``sculpts`` column, or a listed file is
+        missing or changed (:func:`lipsync.batches.read_manifest`).
+    """
+    from lipsync.batches import read_manifest
+
+    rows = read_manifest(manifest)
+    if len(rows) != 1:
+        raise InputError(f"a sculpt manifest lists one character's sculpts, this one {len(rows)} rows",
+                         manifest)
+    (entry,) = rows.values()
+    if "sculpts" not in entry:
+        raise InputError(f"the manifest has no 'sculpts' column (it lists {', '.join(entry)})", manifest)
+    return entry["sculpts"]
 
 
 def load_sculpts(path):

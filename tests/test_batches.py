@@ -130,34 +130,6 @@ def test_manifest_names_a_changed_file(tmp_path, batch_files):
         read_manifest(tmp_path / "m.tsv")
 
 
-def test_single_file_of_a_one_row_manifest(tmp_path, batch_files):
-    from lipsync.batches import read_single_file, write_manifest
-
-    _, files = batch_files
-    write_manifest(tmp_path / "m.tsv", ["u0"], {"wav": files["wav"][:1]})
-    assert read_single_file(tmp_path / "m.tsv", "wav") == str(files["wav"][0])
-
-
-def test_single_file_needs_one_row(tmp_path, batch_files):
-    from lipsync.batches import read_single_file, write_manifest
-    from lipsync.errors import InputError
-
-    ids, files = batch_files
-    write_manifest(tmp_path / "m.tsv", ids, files)
-    with pytest.raises(InputError, match=r"m\.tsv: the manifest lists 3 entries, expected one"):
-        read_single_file(tmp_path / "m.tsv", "wav")
-
-
-def test_single_file_needs_its_kind(tmp_path, batch_files):
-    from lipsync.batches import read_single_file, write_manifest
-    from lipsync.errors import InputError
-
-    _, files = batch_files
-    write_manifest(tmp_path / "m.tsv", ["u0"], {"wav": files["wav"][:1]})
-    with pytest.raises(InputError, match="the manifest has no 'sculpts' files \\(it lists wav\\)"):
-        read_single_file(tmp_path / "m.tsv", "sculpts")
-
-
 def test_manifest_needs_one_file_per_id(tmp_path, batch_files):
     from lipsync.batches import write_manifest
 

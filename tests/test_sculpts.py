@@ -92,3 +92,32 @@ def test_sculpt_sheet(tmp_path, keyshapes, performer):
 
     open_k = int(np.argmax(keyshapes.mouth_opening_))
     assert np.abs(panel(open_k) - panel(keyshapes.neutral_index_)).mean() > 1.0
+
+
+def _manifest(tmp_path, n_rows=1, kind="sculpts"):
+    from lipsync.batches import write_manifest
+
+    files = []
+    for k in range(n_rows):
+        files.append(tmp_path / f"c{k}.npz")
+        files[-1].write_bytes(bytes([k]))
+    write_manifest(tmp_path / "sculpts.tsv", [f"c{k}" for k in range(n_rows)], {kind: files})
+    return tmp_path / "sculpts.tsv", files
+
+
+def test_sculpts_path_reads_the_one_row(tmp_path):
+    manifest, files = _manifest(tmp_path)
+    assert sc.sculpts_path(manifest) == str(files[0])
+
+
+def test_sculpts_path_needs_one_row(tmp_path):
+    manifest, _ = _manifest(tmp_path, n_rows=2)
+    with pytest.raises(InputError, match=r"sculpts\.tsv: a sculpt manifest lists one character's sculpts, "
+                                         r"this one 2 rows"):
+        sc.sculpts_path(manifest)
+
+
+def test_sculpts_path_needs_the_sculpts_column(tmp_path):
+    manifest, _ = _manifest(tmp_path, kind="usd")
+    with pytest.raises(InputError, match=r"no 'sculpts' column \(it lists usd\)"):
+        sc.sculpts_path(manifest)

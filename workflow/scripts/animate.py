@@ -9,8 +9,8 @@ import numpy as np
 from lipsync import __version__
 from lipsync.alignment import read_textgrid
 from lipsync.atomic import save_npz
-from lipsync.batches import read_manifest, read_single_file, write_manifest
-from lipsync.sculpts import load_sculpts
+from lipsync.batches import read_manifest, write_manifest
+from lipsync.sculpts import load_sculpts, sculpts_path
 from lipsync.crossmap import build_meshik
 from lipsync.phonemes import PhonemeModel
 from lipsync.provenance import file_hash
@@ -26,12 +26,12 @@ with logged(snakemake.log[0]) as log:
     model = PhonemeModel.load(inp.model)
     lam = json.loads(open(inp.smoothing).read())["lambda"]
     fps = float(opts["fps"])
-    sculpts_path = read_single_file(inp.sculpts, "sculpts")
-    sculpts = load_sculpts(sculpts_path)
+    sculpts_file = sculpts_path(inp.sculpts)
+    sculpts = load_sculpts(sculpts_file)
     ik = build_meshik(sculpts)  # factored once for the whole batch
     names = sculpt_names(len(sculpts["sculpts"]))
     blendshapes = dict(zip(names, sculpts["sculpts"])) if export["blendshapes"] else None
-    hashes = {"characterHash": file_hash(sculpts_path), "modelHash": file_hash(inp.model)}
+    hashes = {"characterHash": file_hash(sculpts_file), "modelHash": file_hash(inp.model)}
     for k, utt in enumerate(params.ids):
         alignment = read_textgrid(alignments[utt]["textgrid"])
         weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)

@@ -1,17 +1,17 @@
 """Rule preview_<batch>__<character>: each USD animation + audio -> MP4 rendered headless, with sound,
 beside the real video where the utterance has one."""
 
-from lipsync.batches import read_manifest, read_single_file, write_manifest
+from lipsync.batches import read_manifest, write_manifest
 from lipsync.preview import frames_at_rate, make_preview
 from lipsync.render import MeshRenderer
 from lipsync.runlog import logged
-from lipsync.sculpts import load_sculpts
+from lipsync.sculpts import load_sculpts, sculpts_path
 from lipsync.usd_export import read_metadata, read_points
 
 with logged(snakemake.log[0]) as log:
     opts = snakemake.params.preview
-    sculpts_path = read_single_file(snakemake.input.sculpts, "sculpts")
-    sculpts = load_sculpts(sculpts_path)
+    sculpts_file = sculpts_path(snakemake.input.sculpts)
+    sculpts = load_sculpts(sculpts_file)
     # frame the face (the iBUG-68 landmarks) rather than the whole head, so the mouth is large
     face = sculpts["landmarks"] if len(sculpts["landmarks"]) == 68 else None
     with MeshRenderer(sculpts["faces"], opts["width"], opts["height"]) as renderer:
