@@ -227,7 +227,7 @@ class SparseCholesky:
         b = np.asarray(b, dtype=np.float64)
         if b.shape[0] != self.n:
             raise InputError(f"right-hand side has {b.shape[0]} rows, the matrix has {self.n}")
-        b2 = b.reshape(self.n, -1)
+        b2 = np.ascontiguousarray(b.reshape(self.n, -1))
         x = np.empty(b2.shape)
         self.solve_rows(b2, np.arange(self.n), x)
         return x.reshape(b.shape)
