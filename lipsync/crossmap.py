@@ -112,8 +112,7 @@ def _crossmap_in_worker(nnls_weights, tol, max_iter):
 def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
     """:func:`crossmap_weights` for many clips, in ``n_jobs`` processes.
 
-    Clips are independent, so they are shared out over processes (MeshIK's bookkeeping
-    between its kernels holds the GIL, so threads would scale less), each of which builds its
+    Clips are independent, so they are shared out over processes, each of which builds its
     own MeshIK (a few seconds on a 27k-vertex head) and maps whole clips.
 
     Parameters

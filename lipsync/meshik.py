@@ -34,14 +34,13 @@ Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
 frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
 frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
-computed. The chunks (blend) or segments (solve) are shared out over ``threads`` threads: the
+computed. The chunks (blend) or lanes (solve) are shared out over ``threads`` threads: the
 kernels, the solves and the BLAS products run without the GIL. On this 2-core machine two
-threads gave 1.8x one thread for the blend, 1.2x for MeshIK (memory bandwidth is shared: two
-processes did only 1.1x better than two threads). Per-frame vertex arrays are vertex-major
-``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept per thread and
-reused (fresh ones cost page faults), so one MeshIK must not run two calls at once in one
-thread (it never does by itself); BLAS runs on one thread during :meth:`MeshIK.blend` and
-:meth:`MeshIK.solve` (process-wide setting, restored after the call).
+threads gave 1.8x one thread for the blend and 1.7-2.0x for MeshIK. Per-frame vertex arrays
+are vertex-major ``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept
+per thread and reused (fresh ones cost page faults), so one MeshIK must not run two calls at
+once in one thread (it never does by itself); BLAS runs on one thread during
+:meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored after the call).
 """
 
 import contextlib
@@ -398,9 +397,12 @@ class MeshIK:
             with the exact gradient; 0: only at the start and after shortened steps).
             Default: 10 with ``sequence=True`` (the BFGS-updated model rarely needs it), else 5.
         chunk : int
-            Frames processed together (memory ~ chunk * (n + 6 m) * K * 16 bytes): with
-            ``sequence=True`` the number of segments. On the ICT head 16 gave 1.1-1.15x the
-            frames a second of 8 (one or two threads), 24 no more than 16.
+            Lanes of frames evaluated together (memory ~ chunk * (n + 6 m) * K * 16 bytes):
+            a lane solves its frames one after another and starts its next frame as soon as
+            one is done, so the batches stay full. With ``sequence=True`` the lanes are
+            ``chunk`` contiguous segments; else a thread's frames dealt out over ``chunk``
+            lanes. On the ICT head 16 gave 1.1-1.15x the frames a second of 8 (one or two
+            threads), 24 no more than 16.
         return_points : bool
             Also return the meshes.
         raise_on_failure : bool
@@ -415,11 +417,10 @@ class MeshIK:
             far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
             Schur complement (the reference path).
         threads : int
-            Threads that share the segments (``sequence=True``) or the chunks out; the
-            kernels, solves and matrix products run without the GIL (the bookkeeping between
-            them holds it, so processes, as :func:`lipsync.crossmap.crossmap_clips` uses,
-            scale better). Each frame follows the same path whatever the number of threads:
-            the results agree to round-off (matrix products of other widths).
+            Threads that share the lanes out; the kernels, solves and matrix products run
+            without the GIL (the bookkeeping between them holds it). Each frame follows the
+            same path whatever the number of threads and lanes: the results agree to
+            round-off (matrix products of other widths).
 
         Returns
         -------
@@ -475,36 +476,28 @@ class MeshIK:
         err = np.zeros(T)
         threads = max(1, int(threads))
         if sequence:
-            # step j solves frame j of every segment; each segment carries its last solution
-            # and Schur complement to its next frame; the threads share the segments out
+            # the frames in chunk contiguous segments; a lane solves one segment in order,
+            # carrying each frame's solution and Schur complement to the next; the threads
+            # share the segments out
             nseg = max(1, min(chunk, T))
-            starts = np.linspace(0, T, nseg + 1).astype(np.int64)
-            lengths = np.diff(starts)
-            W_seg = np.zeros((nseg, K))
-            H_seg = np.zeros((nseg, K, K))
-            work = []
-            for group in np.array_split(np.arange(nseg), min(threads, nseg)):
-                batches = []
-                for j in range(int(lengths[group].max())):
-                    slots = group[lengths[group] > j]
-                    batches.append((starts[slots] + j, slots, j > 0))
-                work.append(batches)
-        else:
-            batches = [(np.arange(i0, min(T, i0 + chunk)), None, False)
-                       for i0 in range(0, T, chunk)]
-            work = [batches[i::threads] for i in range(min(threads, len(batches)))]
+            bounds = np.linspace(0, T, nseg + 1).astype(np.int64)
+            segments = [np.arange(bounds[i], bounds[i + 1]) for i in range(nseg)]
+            work = [[segments[i] for i in group] for group in np.array_split(np.arange(nseg), min(threads, nseg))]
+        else:  # every frame on its own: a thread's frames dealt out over chunk lanes
+            mine = [np.arange(i, T, threads) for i in range(min(threads, T))]
+            work = [[f[i::chunk] for i in range(min(chunk, len(f)))] for f in mine]
 
-        def run(batches):
-            for sl, slots, carry in batches:
-                out = self._gauss_newton(system, W[sl], base[sl], D, LfCD, DLD, fixed_ids, tol, max_iter,
-                                         refresh, W_prev=W_seg[slots] if carry else None,
-                                         H0=H_seg[slots] if carry else None, secant=secant)
-                W[sl], x, iters[sl], conv[sl], energy[sl], H = out
-                if slots is not None:
-                    W_seg[slots], H_seg[slots] = W[sl], H
-                err[sl] = np.linalg.norm(x[ids].transpose(2, 0, 1) - Yt[sl], axis=2).max(axis=1)
-                if return_points:
-                    points[sl] = x.transpose(2, 0, 1)
+        def finish(f, w, x, n_iter, ok, e):
+            W[f], iters[f], conv[f], energy[f] = w, n_iter, ok, e
+            err[f] = np.linalg.norm(x[ids] - Yt[f], axis=1).max()
+            if return_points:
+                points[f] = x
+
+        W0 = W.copy()
+
+        def run(lanes):
+            self._gauss_newton(system, lanes, sequence, W0, base, D, LfCD, DLD, fixed_ids, tol, max_iter,
+                               refresh, secant, finish)
 
         _run_shared(run, work)
         if raise_on_failure and not conv.all():
@@ -546,78 +539,110 @@ class MeshIK:
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return H + 1e-10 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(K)
 
-    def _gauss_newton(self, system, W, base, D, LfCD, DLD, fixed_ids, tol, max_iter, refresh,
-                      W_prev=None, H0=None, secant=False):
-        """Gauss-Newton for frames; W_prev: alternative starts, H0: initial models (T, K, K).
+    def _gauss_newton(self, system, lanes, carry, W0, base, D, LfCD, DLD, fixed_ids, tol, max_iter,
+                      refresh, secant, finish):
+        """Gauss-Newton for the frames of ``lanes`` (lists of frame ids), calling
+        ``finish(frame, w, x (n, 3), iterations, converged, energy)`` for each.
 
-        ``secant``: BFGS-update the model with the exact gradients' differences between
-        iterates, which adds the curvature Gauss-Newton leaves out (the blend's second
-        derivatives against the residual) and makes a reused model improve.
+        A lane solves its frames one after another; the current frames of all lanes are
+        evaluated together, and a lane whose frame is done starts its next frame in the same
+        evaluation, so the batch stays full until the lanes run out. ``carry``: a lane's frame
+        starts from whichever of ``W0[frame]`` and the lane's previous solution has the lower
+        energy, with the previous frame's model (else from ``W0`` with a fresh Schur
+        complement). Each frame's path depends only on the frame and its lane's previous
+        frame, not on the other lanes. ``secant``: BFGS-update the model with the exact
+        gradients' differences between iterates, which adds the curvature Gauss-Newton leaves
+        out (the blend's second derivatives against the residual) and makes a reused model
+        improve. Steps are halved (up to 11 times) while the energy would rise.
         """
-        T, K = W.shape
-        iters = np.zeros(T, dtype=np.int64)
-        conv = np.zeros(T, dtype=bool)
-        ev = lambda Wx, bx: self._evaluate(system, Wx, bx, D, fixed_ids)  # noqa: E731
-        if W_prev is None:
-            E, grad, x = ev(W, base)
-        else:  # start from whichever of W and W_prev has the lower energy
-            Wc = np.concatenate([W, W_prev])
-            E, grad, x = ev(Wc, np.concatenate([base, base]))
-            pick = np.where(E[T:] < E[:T], np.arange(T, 2 * T), np.arange(T))
-            W, E, grad, x = Wc[pick], E[pick], grad[pick], x[:, :, pick]
-        H = np.zeros((T, K, K)) if H0 is None else np.array(H0, dtype=np.float64)
-        stale = np.full(T, H0 is None)  # frames whose Schur complement must be recomputed
-        s_last, g_last = np.zeros((T, K)), np.zeros((T, K))
-        have_pair = np.zeros(T, dtype=bool)
-        todo = np.arange(T)
-        for it in range(max_iter):
-            if len(todo) == 0:
-                break
-            if refresh and it > 0 and it % refresh == 0:
-                stale[todo] = True
-            redo = todo[stale[todo]]
-            if len(redo):
-                H[redo] = self._hessian(system, W[redo], D, LfCD, DLD, fixed_ids)
-                stale[redo] = False
-            g = grad[todo]
-            if secant:
-                upd = np.nonzero(have_pair[todo])[0]
-                if len(upd):
-                    H[todo[upd]] = _bfgs(H[todo[upd]], s_last[todo[upd]], g_last[todo[upd]] - g[upd])
-            step = np.linalg.solve(H[todo], g[..., None])[..., 0]
-            # a frame whose next step would already be well inside the tolerance stops here,
-            # at the state it has evaluated (the step it would take is not worth an evaluation)
-            done = (iters[todo] > 0) & (np.abs(step).max(axis=1) <= PREDICTED_STOP * tol * np.maximum(
-                1, np.abs(W[todo]).max(axis=1)))
-            if done.any():
-                conv[todo[done]] = True
-                todo, step, g = todo[~done], step[~done], g[~done]
-                if len(todo) == 0:
-                    break
-            # step halving where the energy would rise
-            nt = len(todo)
-            alpha = np.ones(nt)
-            Wn = W[todo] + step
-            En, gn, xn = ev(Wn, base[todo])
-            for _half in range(12):
-                worse = np.nonzero(En > E[todo] * (1 + 1e-12))[0]
-                if len(worse) == 0:
-                    break
-                if _half == 11:  # no descent along this step: keep the current state
-                    alpha[worse] = 0.0
-                    Wn[worse] = W[todo[worse]]
-                    En[worse], gn[worse] = E[todo[worse]], grad[todo[worse]]
-                    xn[:, :, worse] = x[:, :, todo[worse]]
-                    break
-                alpha[worse] *= 0.5
-                Wn[worse] = W[todo[worse]] + alpha[worse, None] * step[worse]
-                En[worse], gn[worse], xn[:, :, worse] = ev(Wn[worse], base[todo[worse]])
-            W[todo], E[todo], grad[todo] = Wn, En, gn
-            x[:, :, todo] = xn
-            iters[todo] += 1
-            s_last[todo], g_last[todo], have_pair[todo] = alpha[:, None] * step, g, alpha > 0
-            stale[todo[alpha < 1]] = True  # a shortened step: the reused model was poor
-            small = np.abs(alpha[:, None] * step).max(axis=1) <= tol * np.maximum(1, np.abs(Wn).max(axis=1))
-            conv[todo[small]] = True
-            todo = todo[~small]
-        return W, x, iters, conv, E, H
+        nl, K, n = len(lanes), self.n_examples, self.n_vertices
+        START, STEP, TRIAL, IDLE = 0, 1, 2, 3
+        pos = np.zeros(nl, dtype=np.int64)
+        phase = np.array([START if len(lane) else IDLE for lane in lanes])
+        frame = np.array([lane[0] if len(lane) else -1 for lane in lanes], dtype=np.int64)
+        W, G, E = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros(nl)
+        X = np.zeros((n, 3, nl))
+        H, H_prev, W_prev = np.zeros((nl, K, K)), np.zeros((nl, K, K)), np.zeros((nl, K))
+        has_prev, stale, have_pair = np.zeros(nl, bool), np.ones(nl, bool), np.zeros(nl, bool)
+        s_last, g_last, g_step = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros((nl, K))
+        step, alpha, halvings = np.zeros((nl, K)), np.ones(nl), np.zeros(nl, dtype=np.int64)
+        iters = np.zeros(nl, dtype=np.int64)
+
+        def done(ls, ok):
+            for l in ls:
+                finish(frame[l], W[l].copy(), X[:, :, l].copy(), iters[l], ok, E[l])
+                W_prev[l], H_prev[l], has_prev[l] = W[l], H[l], carry
+                pos[l] += 1
+                if pos[l] < len(lanes[l]):
+                    frame[l], phase[l] = lanes[l][pos[l]], START
+                else:
+                    frame[l], phase[l] = -1, IDLE
+
+        while True:
+            # lanes at a new iterate: model, step, and stop when the step it predicts is tiny
+            at = np.nonzero(phase == STEP)[0]
+            spent = at[iters[at] >= max_iter]
+            if len(spent):
+                done(spent, False)
+                at = np.nonzero(phase == STEP)[0]
+            if len(at):
+                if refresh:
+                    stale[at[(iters[at] > 0) & (iters[at] % refresh == 0)]] = True
+                redo = at[stale[at]]
+                if len(redo):
+                    H[redo] = self._hessian(system, W[redo], D, LfCD, DLD, fixed_ids)
+                    stale[redo] = False
+                if secant:
+                    upd = at[have_pair[at]]
+                    if len(upd):
+                        H[upd] = _bfgs(H[upd], s_last[upd], g_last[upd] - G[upd])
+                st = np.linalg.solve(H[at], G[at][..., None])[..., 0]
+                tiny = (iters[at] > 0) & (np.abs(st).max(axis=1) <= PREDICTED_STOP * tol * np.maximum(
+                    1, np.abs(W[at]).max(axis=1)))
+                done(at[tiny], True)
+                go = at[~tiny]
+                step[go], alpha[go], halvings[go], g_step[go] = st[~tiny], 1.0, 0, G[go]
+                phase[go] = TRIAL
+            starts = np.nonzero(phase == START)[0]
+            trials = np.nonzero(phase == TRIAL)[0]
+            if len(starts) == 0 and len(trials) == 0:
+                return
+            # one evaluation: the new frames' starting points and the lanes' trial steps
+            f_s = frame[starts]
+            carried = starts[has_prev[starts]]
+            rows_W = [W0[f_s], W_prev[carried], W[trials] + alpha[trials, None] * step[trials]]
+            rows_b = [base[f_s], base[frame[carried]], base[frame[trials]]]
+            En, Gn, xn = self._evaluate(system, np.concatenate(rows_W), np.concatenate(rows_b), D, fixed_ids)
+            ns, nc = len(starts), len(carried)
+            # new frames: the better start; a carried frame keeps its lane's model
+            pick = np.arange(ns)
+            if nc:
+                at_c = np.searchsorted(starts, carried)
+                better = En[ns:ns + nc] < En[at_c]
+                pick[at_c[better]] = ns + np.nonzero(better)[0]
+            W[starts] = np.concatenate(rows_W)[pick]
+            E[starts], G[starts], X[:, :, starts] = En[pick], Gn[pick], xn[:, :, pick]
+            H[carried] = H_prev[carried]
+            stale[starts] = ~has_prev[starts]
+            iters[starts], have_pair[starts], phase[starts] = 0, False, STEP
+            # trial steps: halve where the energy would rise, else take them
+            k = ns + nc + np.arange(len(trials))
+            worse = En[k] > E[trials] * (1 + 1e-12)
+            retry = worse & (halvings[trials] < 11)
+            alpha[trials[retry]] *= 0.5
+            halvings[trials[retry]] += 1
+            take = ~retry
+            tl, tk = trials[take], k[take]
+            reject = worse[take]  # no descent along this step: keep the current state
+            alpha[tl[reject]] = 0.0
+            ok = ~reject
+            W[tl[ok]] = W[tl[ok]] + step[tl[ok]] * alpha[tl[ok], None]
+            E[tl[ok]], G[tl[ok]], X[:, :, tl[ok]] = En[tk[ok]], Gn[tk[ok]], xn[:, :, tk[ok]]
+            iters[tl] += 1
+            s_last[tl], g_last[tl], have_pair[tl] = alpha[tl, None] * step[tl], g_step[tl], alpha[tl] > 0
+            stale[tl[alpha[tl] < 1]] = True  # a shortened step: the reused model was poor
+            small = np.abs(alpha[tl, None] * step[tl]).max(axis=1) <= tol * np.maximum(1, np.abs(W[tl]).max(axis=1))
+            done(tl[small], True)
+            rest = tl[~small]
+            done(rest[iters[rest] >= max_iter], False)
+            phase[rest[iters[rest] < max_iter]] = STEP

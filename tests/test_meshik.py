@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from lipsync import deformation as dg
-from lipsync.errors import InputError
+from lipsync.errors import ConvergenceError, InputError
 from lipsync import meshik_kernels as kern
 from lipsync.meshik import MeshIK, _bfgs
 
@@ -284,6 +284,36 @@ def test_solve_threads_follow_the_same_path(rotated_grid, sequence):
         assert_allclose(many.weights, one.weights, rtol=0, atol=1e-12)
         assert_allclose(many.points, one.points, rtol=0, atol=1e-12)
         assert_allclose(many.energy, one.energy, rtol=1e-8, atol=1e-18)
+
+
+def test_solve_frames_on_their_own_do_not_depend_on_the_lanes(rotated_grid):
+    # sequence=False: a lane that finishes a frame early takes its next one while the others
+    # iterate; each frame's path must not depend on which frames share its evaluations
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(13, 4, seed=9)
+    truth = mk.blend(w)
+    controls = np.array([3, 17, 30, 44, 58])
+    alone = mk.solve(controls, truth[:, controls], chunk=1, sequence=False, threads=1)
+    for chunk in (3, 13):
+        shared = mk.solve(controls, truth[:, controls], chunk=chunk, sequence=False, threads=1)
+        assert np.array_equal(shared.iterations, alone.iterations)
+        assert_allclose(shared.weights, alone.weights, rtol=0, atol=1e-12)
+        assert_allclose(shared.energy, alone.energy, rtol=1e-8, atol=1e-18)
+    assert len(np.unique(alone.iterations)) > 1  # the lanes do finish at different times
+
+
+def test_solve_stops_at_max_iter(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(6, 4, seed=10)
+    truth = mk.blend(w)
+    controls = np.array([3, 17, 30, 44, 58])
+    res = mk.solve(controls, truth[:, controls], max_iter=1, tol=1e-14)
+    assert np.all(res.iterations <= 1) and not res.converged.all()
+    with pytest.raises(ConvergenceError, match="did not converge in 1 iterations"):
+        mk.solve(controls, truth[:, controls], max_iter=1, tol=1e-14, raise_on_failure=True)
+    none = mk.solve(controls, truth[:, controls], max_iter=0, w0=w)
+    assert np.all(none.iterations == 0) and not none.converged.any()
+    assert_allclose(none.weights, w)
 
 
 def test_bfgs_update_satisfies_secant_equation_and_skips_negative_curvature():
