@@ -75,6 +75,15 @@ def _fill(M, p, q, r0, r1, r2, t2):
 
 
 @njit(cache=True, inline="always")
+def _matrix(p, q, r0, r1, r2, t2):
+    """The entries (row-major) of ``I + p [r]_x + q (r r^T - t2 I)``, as :func:`_fill` (as
+    scalars, so the frame loops around it stay vectorisable)."""
+    return (1.0 + q * (r0 * r0 - t2), -p * r2 + q * r0 * r1, p * r1 + q * r0 * r2,
+            p * r2 + q * r0 * r1, 1.0 + q * (r1 * r1 - t2), -p * r0 + q * r1 * r2,
+            -p * r1 + q * r0 * r2, p * r0 + q * r1 * r2, 1.0 + q * (r2 * r2 - t2))
+
+
+@njit(cache=True, inline="always")
 def _blend_one(W, f, e, y):
     K = e.shape[0]
     for i in range(9):
@@ -133,15 +142,7 @@ def _blend_triangle(y, t, tri, coef, area, St, want_state, rhs, fwf, scratch):
         r0, r1, r2 = y[0, f], y[1, f], y[2, f]
         t2 = r0 * r0 + r1 * r1 + r2 * r2
         a, b = cf[0, f], cf[1, f]
-        R00 = 1.0 + b * (r0 * r0 - t2)
-        R11 = 1.0 + b * (r1 * r1 - t2)
-        R22 = 1.0 + b * (r2 * r2 - t2)
-        R01 = -a * r2 + b * r0 * r1
-        R10 = a * r2 + b * r0 * r1
-        R02 = a * r1 + b * r0 * r2
-        R20 = -a * r1 + b * r0 * r2
-        R12 = -a * r0 + b * r1 * r2
-        R21 = a * r0 + b * r1 * r2
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
         y3, y4, y5, y6, y7, y8 = y[3, f], y[4, f], y[5, f], y[6, f], y[7, f], y[8, f]
         m00 = R00 * y3 + R01 * y5 + R02 * y7
         m01 = R00 * y4 + R01 * y6 + R02 * y8
@@ -189,24 +190,8 @@ def residual(St, x, tri, g, area, E2):
                 r0, r1, r2 = st[0, f], st[1, f], st[2, f]
                 t2 = r0 * r0 + r1 * r1 + r2 * r2
                 a, b, c3 = st[3, f], st[4, f], st[5, f]
-                R00 = 1.0 + b * (r0 * r0 - t2)
-                R11 = 1.0 + b * (r1 * r1 - t2)
-                R22 = 1.0 + b * (r2 * r2 - t2)
-                R01 = -a * r2 + b * r0 * r1
-                R10 = a * r2 + b * r0 * r1
-                R02 = a * r1 + b * r0 * r2
-                R20 = -a * r1 + b * r0 * r2
-                R12 = -a * r0 + b * r1 * r2
-                R21 = a * r0 + b * r1 * r2
-                J00 = 1.0 + c3 * (r0 * r0 - t2)
-                J11 = 1.0 + c3 * (r1 * r1 - t2)
-                J22 = 1.0 + c3 * (r2 * r2 - t2)
-                J01 = -b * r2 + c3 * r0 * r1
-                J10 = b * r2 + c3 * r0 * r1
-                J02 = b * r1 + c3 * r0 * r2
-                J20 = -b * r1 + c3 * r0 * r2
-                J12 = -b * r0 + c3 * r1 * r2
-                J21 = b * r0 + c3 * r1 * r2
+                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
+                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
                 x00, x01, x02 = x[v0, 0, f], x[v1, 0, f], x[v2, 0, f]
                 x10, x11, x12 = x[v0, 1, f], x[v1, 1, f], x[v2, 1, f]
                 x20, x21, x22 = x[v0, 2, f], x[v1, 2, f], x[v2, 2, f]
