@@ -54,7 +54,7 @@ from scipy.sparse.csgraph import connected_components
 from lipsync import deformation as dg
 from lipsync import meshik_kernels as kern
 from lipsync.errors import ConvergenceError, InputError
-from lipsync.sparse_cholesky import SparseCholesky
+from lipsync.sparse_cholesky import COLUMN_BLOCK, SparseCholesky
 
 # numba probes TBB first and warns that this machine's TBB is too old, then uses OpenMP
 warnings.filterwarnings("ignore", message="The TBB threading layer requires")
@@ -307,7 +307,7 @@ class MeshIK:
         x = np.empty((n, 3, T)) if x is None else x
         system.factor.solve_rows(rhs.reshape(n, 3 * T), system.free, x.reshape(n, 3 * T),
                                  minus=system.L_fC @ fixed_pos.reshape(nc, 3 * T),
-                                 work=self._buffer("solve", (nf * 3 * T,)))
+                                 work=self._buffer("solve", (nf * min(3 * T, COLUMN_BLOCK),)))
         x[system.fixed] = fixed_pos
         return x
 
@@ -610,9 +610,9 @@ class MeshIK:
             # one evaluation: the new frames' starting points and the lanes' trial steps
             f_s = frame[starts]
             carried = starts[has_prev[starts]]
-            rows_W = [W0[f_s], W_prev[carried], W[trials] + alpha[trials, None] * step[trials]]
-            rows_b = [base[f_s], base[frame[carried]], base[frame[trials]]]
-            En, Gn, xn = self._evaluate(system, np.concatenate(rows_W), np.concatenate(rows_b), D, fixed_ids)
+            Wn = np.concatenate([W0[f_s], W_prev[carried], W[trials] + alpha[trials, None] * step[trials]])
+            bn = np.concatenate([base[f_s], base[frame[carried]], base[frame[trials]]])
+            En, Gn, xn = self._evaluate(system, Wn, bn, D, fixed_ids)
             ns, nc = len(starts), len(carried)
             # new frames: the better start; a carried frame keeps its lane's model
             pick = np.arange(ns)
@@ -620,7 +620,7 @@ class MeshIK:
                 at_c = np.searchsorted(starts, carried)
                 better = En[ns:ns + nc] < En[at_c]
                 pick[at_c[better]] = ns + np.nonzero(better)[0]
-            W[starts] = np.concatenate(rows_W)[pick]
+            W[starts] = Wn[pick]
             E[starts], G[starts], X[:, :, starts] = En[pick], Gn[pick], xn[:, :, pick]
             H[carried] = H_prev[carried]
             stale[starts] = ~has_prev[starts]
@@ -636,7 +636,7 @@ class MeshIK:
             reject = worse[take]  # no descent along this step: keep the current state
             alpha[tl[reject]] = 0.0
             ok = ~reject
-            W[tl[ok]] = W[tl[ok]] + step[tl[ok]] * alpha[tl[ok], None]
+            W[tl[ok]] = Wn[tk[ok]]
             E[tl[ok]], G[tl[ok]], X[:, :, tl[ok]] = En[tk[ok]], Gn[tk[ok]], xn[:, :, tk[ok]]
             iters[tl] += 1
             s_last[tl], g_last[tl], have_pair[tl] = alpha[tl, None] * step[tl], g_step[tl], alpha[tl] > 0

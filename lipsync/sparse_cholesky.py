@@ -114,8 +114,8 @@ COLUMN_BLOCK = 48
 
 
 @njit(cache=True, nogil=True)
-def _solve(Lp, Li, Lx, dinv, src, src_rows, minus, minus_rows, out, out_rows, work):
-    """``work = src[src_rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[out_rows] = z``.
+def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
+    """``work = src[rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[rows] = z``.
 
     ``minus`` is (n, r) or (0, r) for none. The right-hand sides of an unknown are one
     contiguous row of ``work``, so each entry of L is loaded once per block of columns and
@@ -126,7 +126,7 @@ def _solve(Lp, Li, Lx, dinv, src, src_rows, minus, minus_rows, out, out_rows, wo
     for c0 in range(0, r, COLUMN_BLOCK):
         rb = min(COLUMN_BLOCK, r - c0)
         for j in range(n):
-            s = src_rows[j]
+            s = rows[j]
             for c in range(rb):
                 work[j, c] = src[s, c0 + c]
         if minus.shape[0]:
@@ -153,7 +153,7 @@ def _solve(Lp, Li, Lx, dinv, src, src_rows, minus, minus_rows, out, out_rows, wo
                 for c in range(rb):
                     acc[c] -= v * work[i, c]
             dj = dinv[j]
-            o = out_rows[j]
+            o = rows[j]
             for c in range(rb):
                 out[o, c0 + c] = acc[c] * dj
                 work[j, c] = acc[c] * dj
@@ -200,17 +200,16 @@ class SparseCholesky:
     def __init__(self, A, perm=None, name=None):
         A = sp.csr_matrix(A)
         n = A.shape[0]
-        if A.ndim != 2 or A.shape != (n, n):
+        if A.shape != (n, n):
             raise InputError(f"the matrix must be square, got {A.shape}", name)
         self.n = n
         self.perm_ = nested_dissection(A) if perm is None else np.asarray(perm, dtype=np.int64)
         Ap_ = sp.triu(A[self.perm_][:, self.perm_], format="csc")
         Ap_.sort_indices()
         Ap, Ai, Ax = Ap_.indptr.astype(np.int64), Ap_.indices.astype(np.int64), Ap_.data.astype(np.float64)
-        self._parent = _etree(Ap, Ai, n)
-        counts = _column_counts(Ap, Ai, self._parent, n)
-        self._Lp = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self._Li, self._Lx, bad = _factor(Ap, Ai, Ax, self._parent, self._Lp)
+        parent = _etree(Ap, Ai, n)
+        self._Lp = np.concatenate([[0], np.cumsum(_column_counts(Ap, Ai, parent, n))]).astype(np.int64)
+        self._Li, self._Lx, bad = _factor(Ap, Ai, Ax, parent, self._Lp)
         if bad >= 0:
             raise InputError(f"matrix is not positive definite (pivot {bad}, row {self.perm_[bad]})", name)
         self.nnz_ = int(self._Lp[-1])
@@ -252,4 +251,4 @@ class SparseCholesky:
         m = np.zeros((0, r)) if minus is None else minus
         rb = min(r, COLUMN_BLOCK)
         w = np.empty((self.n, rb)) if work is None else work[:self.n * rb].reshape(self.n, rb)
-        _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, picked, w)
+        _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, w)
