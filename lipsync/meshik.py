@@ -32,9 +32,11 @@ pass of :func:`lipsync.meshik_kernels.residual` (energy and gradient from the pe
 residual; the sums over the examples are matrix products per block of triangles). A
 Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
 more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
-frame starts from the better of ``w0`` and the previous frame's solution and reuses the previous
-frame's model, which BFGS updates keep close to the true Hessian, so few Schur complements are
-computed. The chunks (blend) or lanes (solve) are shared out over ``threads`` threads: the
+frame starts from the previous frame's solution moved as ``w0`` moved between the two frames
+(a first-order prediction: on the ICT bench it starts 2.2x closer to the solution than either
+alone, and one evaluation replaces the two that picking the better of them took) and reuses the
+previous frame's model, which BFGS updates keep close to the true Hessian, so few Schur
+complements are computed. The chunks (blend) or lanes (solve) are shared out over ``threads`` threads: the
 kernels, the solves and the BLAS products run without the GIL. On this 2-core machine two
 threads gave 1.8x one thread for the blend and 1.7-2.0x for MeshIK. Per-frame vertex arrays
 are vertex-major ``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept
@@ -110,8 +112,11 @@ class _System:
         self.factor = SparseCholesky(Lr[:, self.free])
 
 
-#: A frame also stops when its next (model) step is below this fraction of ``tol``.
-PREDICTED_STOP = 0.5
+#: A frame also stops when its next (model) step is below this fraction of ``tol``: the model's
+#: step is its estimate of the distance to the minimum. (0.5 took 0.36 more evaluations a frame
+#: on the ICT head; at 1 the weights were within 0.35 tol of a tight reference at the median,
+#: within tol at the 95th percentile.)
+PREDICTED_STOP = 1.0
 
 _BLAS = []
 
@@ -410,11 +415,12 @@ class MeshIK:
         sequence : bool
             The frames are a sequence (consecutive frames of a clip). The frames are split
             into ``chunk`` contiguous segments solved side by side; within a segment each
-            frame starts from ``w0`` or from the previous frame's solution, whichever has
-            the lower energy, and takes the previous frame's Schur complement as its first
+            frame starts from the previous frame's solution plus the change of ``w0``
+            between the two frames, and takes the previous frame's model as its first
             Gauss-Newton model (refreshed after ``refresh`` iterations or a shortened step).
-            The gradient is exact, so this changes the path, not the minimum; it needs
-            far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
+            The gradient is exact, so this changes the path, not the minimum (where the
+            energy has several minima, a frame can settle in another one than from ``w0``);
+            it needs far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
             Schur complement (the reference path).
         threads : int
             Threads that share the lanes out; the kernels, solves and matrix products run
@@ -547,9 +553,8 @@ class MeshIK:
         A lane solves its frames one after another; the current frames of all lanes are
         evaluated together, and a lane whose frame is done starts its next frame in the same
         evaluation, so the batch stays full until the lanes run out. ``carry``: a lane's frame
-        starts from whichever of ``W0[frame]`` and the lane's previous solution has the lower
-        energy, with the previous frame's model (else from ``W0`` with a fresh Schur
-        complement). Each frame's path depends only on the frame and its lane's previous
+        starts from the lane's previous solution plus ``W0[frame] - W0[previous frame]``, with
+        the previous frame's model (else from ``W0`` with a fresh Schur complement). Each frame's path depends only on the frame and its lane's previous
         frame, not on the other lanes. ``secant``: BFGS-update the model with the exact
         gradients' differences between iterates, which adds the curvature Gauss-Newton leaves
         out (the blend's second derivatives against the residual) and makes a reused model
@@ -561,7 +566,10 @@ class MeshIK:
         phase = np.array([START if len(lane) else IDLE for lane in lanes])
         frame = np.array([lane[0] if len(lane) else -1 for lane in lanes], dtype=np.int64)
         W, G, E = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros(nl)
-        X = np.zeros((n, 3, nl))
+        # a lane's current mesh: (evaluated batch, its column); copying the columns out of
+        # every batch cost 15 ms a batch of 16 (strided), a tenth of the evaluation
+        X = [None] * nl
+        F_prev = np.zeros(nl, dtype=np.int64)
         H, H_prev, W_prev = np.zeros((nl, K, K)), np.zeros((nl, K, K)), np.zeros((nl, K))
         has_prev, stale, have_pair = np.zeros(nl, bool), np.ones(nl, bool), np.zeros(nl, bool)
         s_last, g_last, g_step = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros((nl, K))
@@ -570,8 +578,9 @@ class MeshIK:
 
         def done(ls, ok):
             for l in ls:
-                finish(frame[l], W[l].copy(), X[:, :, l].copy(), iters[l], ok, E[l])
-                W_prev[l], H_prev[l], has_prev[l] = W[l], H[l], carry
+                finish(frame[l], W[l].copy(), X[l][0][:, :, X[l][1]], iters[l], ok, E[l])
+                W_prev[l], H_prev[l], has_prev[l], F_prev[l] = W[l], H[l], carry, frame[l]
+                X[l] = None
                 pos[l] += 1
                 if pos[l] < len(lanes[l]):
                     frame[l], phase[l] = lanes[l][pos[l]], START
@@ -607,26 +616,24 @@ class MeshIK:
             trials = np.nonzero(phase == TRIAL)[0]
             if len(starts) == 0 and len(trials) == 0:
                 return
-            # one evaluation: the new frames' starting points and the lanes' trial steps
+            # one evaluation: the new frames' starting points and the lanes' trial steps; a
+            # carried frame starts from its lane's previous solution moved as w0 moved between
+            # the two frames, with the previous frame's model
             f_s = frame[starts]
+            Ws = W0[f_s]
             carried = starts[has_prev[starts]]
-            Wn = np.concatenate([W0[f_s], W_prev[carried], W[trials] + alpha[trials, None] * step[trials]])
-            bn = np.concatenate([base[f_s], base[frame[carried]], base[frame[trials]]])
-            En, Gn, xn = self._evaluate(system, Wn, bn, D, fixed_ids)
-            ns, nc = len(starts), len(carried)
-            # new frames: the better start; a carried frame keeps its lane's model
-            pick = np.arange(ns)
-            if nc:
-                at_c = np.searchsorted(starts, carried)
-                better = En[ns:ns + nc] < En[at_c]
-                pick[at_c[better]] = ns + np.nonzero(better)[0]
-            W[starts] = Wn[pick]
-            E[starts], G[starts], X[:, :, starts] = En[pick], Gn[pick], xn[:, :, pick]
+            Ws[has_prev[starts]] = W_prev[carried] + W0[frame[carried]] - W0[F_prev[carried]]
+            Wn = np.concatenate([Ws, W[trials] + alpha[trials, None] * step[trials]])
+            En, Gn, xn = self._evaluate(system, Wn, base[np.concatenate([f_s, frame[trials]])], D, fixed_ids)
+            ns = len(starts)
+            W[starts], E[starts], G[starts] = Ws, En[:ns], Gn[:ns]
+            for j, l in enumerate(starts):
+                X[l] = (xn, j)
             H[carried] = H_prev[carried]
             stale[starts] = ~has_prev[starts]
             iters[starts], have_pair[starts], phase[starts] = 0, False, STEP
             # trial steps: halve where the energy would rise, else take them
-            k = ns + nc + np.arange(len(trials))
+            k = ns + np.arange(len(trials))
             worse = En[k] > E[trials] * (1 + 1e-12)
             retry = worse & (halvings[trials] < 11)
             alpha[trials[retry]] *= 0.5
@@ -637,7 +644,9 @@ class MeshIK:
             alpha[tl[reject]] = 0.0
             ok = ~reject
             W[tl[ok]] = Wn[tk[ok]]
-            E[tl[ok]], G[tl[ok]], X[:, :, tl[ok]] = En[tk[ok]], Gn[tk[ok]], xn[:, :, tk[ok]]
+            E[tl[ok]], G[tl[ok]] = En[tk[ok]], Gn[tk[ok]]
+            for l, j in zip(tl[ok], tk[ok]):
+                X[l] = (xn, j)
             iters[tl] += 1
             s_last[tl], g_last[tl], have_pair[tl] = alpha[tl, None] * step[tl], g_step[tl], alpha[tl] > 0
             stale[tl[alpha[tl] < 1]] = True  # a shortened step: the reused model was poor
