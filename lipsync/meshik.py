@@ -112,11 +112,10 @@ class _System:
         self.factor = SparseCholesky(Lr[:, self.free])
 
 
-#: A frame also stops when its next (model) step is below this fraction of ``tol``: the model's
-#: step is its estimate of the distance to the minimum. (0.5 took 0.36 more evaluations a frame
-#: on the ICT head; at 1 the weights were within 0.35 tol of a tight reference at the median,
-#: within tol at the 95th percentile.)
-PREDICTED_STOP = 1.0
+#: A frame also stops when its next (model) step is below this fraction of ``tol``. (The model's
+#: step estimates the distance to the minimum but underestimates it where the convergence is
+#: linear: at 1 the weights ended up to 1.02 tol from a tight reference, at 0.5 within tol.)
+PREDICTED_STOP = 0.5
 
 _BLAS = []
 
@@ -527,21 +526,20 @@ class MeshIK:
         K = self.n_examples
         free = system.free
         nt = len(W)
-        Jw, gtwj, _ = kern.jacobian(W, self._Et, self._tri, self._coef, self._area, self.n_vertices)
-        gtwj += self._g0[:, :, None, None]  # (n, 3, K, t)
-        jtwj = np.matmul(Jw.transpose(0, 2, 1), Jw) + self._c_static
-        del Jw
+        jtwj, gtwj = kern.schur_terms(self._E2, np.ascontiguousarray(W.T), self._tri, self._coef, self._area,
+                                      self.n_vertices)
+        gtwj += self._g0[:, :, None, None]  # (n, 3, t, K)
         Dflat = D.transpose(1, 2, 0).reshape(-1, K)  # (|C|*3, K)
-        gC = gtwj[fixed_ids].reshape(-1, K, nt).transpose(2, 0, 1)  # (t, |C|*3, K)
+        gC = gtwj[fixed_ids].transpose(2, 0, 1, 3).reshape(nt, -1, K)  # (t, |C|*3, K)
         cross = np.matmul(Dflat.T[None], gC)
-        psipsi = jtwj - cross - cross.transpose(0, 2, 1) + DLD
+        H = jtwj + self._c_static - cross - cross.transpose(0, 2, 1) + DLD
         gf = gtwj[free]
         del gtwj
-        gf -= LfCD[:, :, :, None]
-        U = system.factor.solve(gf.reshape(len(free), 3 * K * nt))
-        gf = gf.reshape(-1, K, nt).transpose(2, 1, 0)  # (t, K, nf*3)
-        U = U.reshape(-1, K, nt).transpose(2, 0, 1)  # (t, nf*3, K)
-        H = psipsi - np.matmul(gf, U)
+        gf -= LfCD[:, :, None, :]
+        # gf^T A_ff^-1 gf = Y^T Y with Y = L^-1 P gf: half a solve
+        Y = system.factor.solve_lower(gf.reshape(len(free), 3 * nt * K)).reshape(-1, nt, K)
+        Y = np.ascontiguousarray(Y.transpose(1, 0, 2))  # (t, nf*3, K)
+        H -= np.matmul(Y.transpose(0, 2, 1), Y)
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return H + 1e-10 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(K)
 

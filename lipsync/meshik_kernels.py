@@ -242,54 +242,65 @@ def static_residual(x, s, tri, g, area, B):
 
 
 @njit(cache=True, nogil=True)
-def jacobian(W, Et, tri, coef, area, n):
-    """Per frame: sqrt(a) dQ/dw (T, ma*6, K), G^T A dQ/dw (n, 3, K, T) and <dQ/dw_k, A Q> (T, K)."""
-    T, ma = W.shape[0], Et.shape[0]
-    K = Et.shape[1]
-    Jw = np.empty((T, ma * 6, K))
-    gtwj = np.zeros((n, 3, K, T))
-    jtwf = np.zeros((T, K))
-    R = np.empty((3, 3))
-    Jl = np.empty((3, 3))
-    Q = np.empty((3, 2))
-    om = np.empty((3, K))
-    jk = np.empty((3, 2, K))
-    y = np.empty(9)
-    for t in range(ma):
-        e = Et[t]
-        sa = np.sqrt(area[t])
-        for f in range(T):
-            _blend_one(W, f, e, y)
-            t2 = y[0] * y[0] + y[1] * y[1] + y[2] * y[2]
-            a, b, c3 = rodrigues(t2)
-            _fill(R, a, b, y[0], y[1], y[2], t2)
-            _fill(Jl, b, c3, y[0], y[1], y[2], t2)
-            for c in range(3):
-                Q[c, 0] = R[c, 0] * y[3] + R[c, 1] * y[5] + R[c, 2] * y[7]
-                Q[c, 1] = R[c, 0] * y[4] + R[c, 1] * y[6] + R[c, 2] * y[8]
-            for i in range(3):
+def schur_terms(E2, Wt, tri, coef, area, n):
+    """The blend's derivatives for the Schur complement: ``jtj (T, K, K)`` and ``gtwj (n, 3, T, K)``.
+
+    ``jtj[f] = sum_t a_t <dQ_t/dw_k, dQ_t/dw_l>`` and ``gtwj = G^T A dQ/dw`` over the active
+    triangles, ``Q = R(r) S(w) B`` (``dQ/dw_k = [omega_k]_x Q + R S_k B``, ``omega_k = J_l(r)
+    log R_k``). Arguments as in :func:`blend_rhs`. A Schur complement is computed for a few
+    frames at a time, so the loops run over the examples (contiguous in ``E2``), not the
+    frames; ``jtj`` is summed by one matrix product per frame and :data:`TRIANGLE_BLOCK`
+    triangles (the per-frame Jacobian ``(6 ma, K)`` is never formed whole).
+    """
+    ma, T = tri.shape[0], Wt.shape[1]
+    K = E2.shape[1]
+    E3 = E2.reshape((ma, 9, K))
+    jtj = np.zeros((T, K, K))
+    gtwj = np.zeros((n, 3, T, K))
+    Jb = np.empty((T, 6 * TRIANGLE_BLOCK, K))
+    jk = np.empty((6, K))
+    for t0 in range(0, ma, TRIANGLE_BLOCK):
+        t1 = min(ma, t0 + TRIANGLE_BLOCK)
+        Yb = np.dot(E2[9 * t0:9 * t1], Wt).reshape((t1 - t0, 9, T))
+        for t in range(t0, t1):
+            e = E3[t]
+            sa = np.sqrt(area[t])
+            for f in range(T):
+                r0, r1, r2 = Yb[t - t0, 0, f], Yb[t - t0, 1, f], Yb[t - t0, 2, f]
+                t2 = r0 * r0 + r1 * r1 + r2 * r2
+                a, b, c3 = rodrigues(t2)
+                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
+                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
+                y3, y4, y5 = Yb[t - t0, 3, f], Yb[t - t0, 4, f], Yb[t - t0, 5, f]
+                y6, y7, y8 = Yb[t - t0, 6, f], Yb[t - t0, 7, f], Yb[t - t0, 8, f]
+                q00 = R00 * y3 + R01 * y5 + R02 * y7
+                q01 = R00 * y4 + R01 * y6 + R02 * y8
+                q10 = R10 * y3 + R11 * y5 + R12 * y7
+                q11 = R10 * y4 + R11 * y6 + R12 * y8
+                q20 = R20 * y3 + R21 * y5 + R22 * y7
+                q21 = R20 * y4 + R21 * y6 + R22 * y8
                 for k in range(K):
-                    om[i, k] = Jl[i, 0] * e[k, 0] + Jl[i, 1] * e[k, 1] + Jl[i, 2] * e[k, 2]
-            for j in range(2):
-                for k in range(K):
-                    # d(R S B)/dw_k = [omega_k]_x Q + R (S_k B)
-                    jk[0, j, k] = om[1, k] * Q[2, j] - om[2, k] * Q[1, j]
-                    jk[1, j, k] = om[2, k] * Q[0, j] - om[0, k] * Q[2, j]
-                    jk[2, j, k] = om[0, k] * Q[1, j] - om[1, k] * Q[0, j]
-                for c in range(3):
+                    o0 = J00 * e[0, k] + J01 * e[1, k] + J02 * e[2, k]
+                    o1 = J10 * e[0, k] + J11 * e[1, k] + J12 * e[2, k]
+                    o2 = J20 * e[0, k] + J21 * e[1, k] + J22 * e[2, k]
+                    # rows (c, j) of [omega_k]_x Q + R (S_k B)
+                    jk[0, k] = o1 * q20 - o2 * q10 + R00 * e[3, k] + R01 * e[5, k] + R02 * e[7, k]
+                    jk[1, k] = o1 * q21 - o2 * q11 + R00 * e[4, k] + R01 * e[6, k] + R02 * e[8, k]
+                    jk[2, k] = o2 * q00 - o0 * q20 + R10 * e[3, k] + R11 * e[5, k] + R12 * e[7, k]
+                    jk[3, k] = o2 * q01 - o0 * q21 + R10 * e[4, k] + R11 * e[6, k] + R12 * e[8, k]
+                    jk[4, k] = o0 * q10 - o1 * q00 + R20 * e[3, k] + R21 * e[5, k] + R22 * e[7, k]
+                    jk[5, k] = o0 * q11 - o1 * q01 + R20 * e[4, k] + R21 * e[6, k] + R22 * e[8, k]
+                row = 6 * (t - t0)
+                for r in range(6):
                     for k in range(K):
-                        jk[c, j, k] += R[c, 0] * e[k, 3 + j] + R[c, 1] * e[k, 5 + j] + R[c, 2] * e[k, 7 + j]
-            for c in range(3):
-                for j in range(2):
-                    q = area[t] * Q[c, j]
-                    row = t * 6 + c * 2 + j
-                    for k in range(K):
-                        Jw[f, row, k] = sa * jk[c, j, k]
-                        jtwf[f, k] += q * jk[c, j, k]
+                        Jb[f, row + r, k] = sa * jk[r, k]
                 for l in range(3):
                     v = tri[t, l]
                     c0, c1 = coef[t, 0, l], coef[t, 1, l]
-                    for k in range(K):
-                        gtwj[v, c, k, f] += c0 * jk[c, 0, k] + c1 * jk[c, 1, k]
-    return Jw, gtwj, jtwf
-
+                    for c in range(3):
+                        for k in range(K):
+                            gtwj[v, c, f, k] += c0 * jk[2 * c, k] + c1 * jk[2 * c + 1, k]
+        rows = 6 * (t1 - t0)
+        for f in range(T):
+            jtj[f] += np.dot(Jb[f, :rows].T, Jb[f, :rows])
+    return jtj, gtwj

@@ -113,6 +113,30 @@ def _factor(Ap, Ai, Ax, parent, Lp):
 COLUMN_BLOCK = 48
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb):
+    """``work = src[rows] - minus[minus_rows]`` (columns ``c0:c0+rb``), then ``L y = work`` in place."""
+    n = len(Lp) - 1
+    for j in range(n):
+        s = rows[j]
+        for c in range(rb):
+            work[j, c] = src[s, c0 + c]
+    if minus.shape[0]:
+        for j in range(n):
+            s = minus_rows[j]
+            for c in range(rb):
+                work[j, c] -= minus[s, c0 + c]
+    for j in range(n):
+        dj = dinv[j]
+        for c in range(rb):
+            work[j, c] *= dj
+        for p in range(Lp[j] + 1, Lp[j + 1]):
+            i = Li[p]
+            v = Lx[p]
+            for c in range(rb):
+                work[i, c] -= v * work[j, c]
+
+
 @njit(cache=True, nogil=True)
 def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
     """``work = src[rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[rows] = z``.
@@ -125,24 +149,7 @@ def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
     r = src.shape[1]
     for c0 in range(0, r, COLUMN_BLOCK):
         rb = min(COLUMN_BLOCK, r - c0)
-        for j in range(n):
-            s = rows[j]
-            for c in range(rb):
-                work[j, c] = src[s, c0 + c]
-        if minus.shape[0]:
-            for j in range(n):
-                s = minus_rows[j]
-                for c in range(rb):
-                    work[j, c] -= minus[s, c0 + c]
-        for j in range(n):
-            dj = dinv[j]
-            for c in range(rb):
-                work[j, c] *= dj
-            for p in range(Lp[j] + 1, Lp[j + 1]):
-                i = Li[p]
-                v = Lx[p]
-                for c in range(rb):
-                    work[i, c] -= v * work[j, c]
+        _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb)
         acc = np.empty(rb)
         for j in range(n - 1, -1, -1):
             for c in range(rb):
@@ -157,6 +164,20 @@ def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
             for c in range(rb):
                 out[o, c0 + c] = acc[c] * dj
                 work[j, c] = acc[c] * dj
+
+
+@njit(cache=True, nogil=True)
+def _solve_lower(Lp, Li, Lx, dinv, src, rows, out, work):
+    """``L y = src[rows]`` (pivot order) into ``out`` (n, r)."""
+    n = len(Lp) - 1
+    r = src.shape[1]
+    none = np.zeros((0, r))
+    for c0 in range(0, r, COLUMN_BLOCK):
+        rb = min(COLUMN_BLOCK, r - c0)
+        _gather_lower(Lp, Li, Lx, dinv, src, rows, none, rows, work, c0, rb)
+        for j in range(n):
+            for c in range(rb):
+                out[j, c0 + c] = work[j, c]
 
 
 def nested_dissection(A):
@@ -230,6 +251,17 @@ class SparseCholesky:
         x = np.empty(b2.shape)
         self.solve_rows(b2, np.arange(self.n), x)
         return x.reshape(b.shape)
+
+    def solve_lower(self, b):
+        """``y = L^{-1} P b`` for b (n, r): (n, r), rows in pivot order. ``y^T y = b^T A^{-1} b``
+        (the Gram matrix of solutions at half the cost of a solve)."""
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if b.ndim != 2 or b.shape[0] != self.n:
+            raise InputError(f"right-hand side must have shape ({self.n}, r), got {b.shape}")
+        y = np.empty(b.shape)
+        w = np.empty((self.n, min(b.shape[1], COLUMN_BLOCK)))
+        _solve_lower(self._Lp, self._Li, self._Lx, self._dinv, b, self.perm_, y, w)
+        return y
 
     def solve_rows(self, src, rows, out, minus=None, work=None):
         """Solve ``A x = src[rows] - minus`` and write ``out[rows] = x``, without copies around it.

@@ -147,11 +147,15 @@ def test_blend_jacobian_matches_finite_differences():
     tri = np.arange(3 * m).reshape(m, 3)
     coef = rng.normal(size=(m, 2, 3))
     area = rng.uniform(0.5, 2, m)
-    Jw, gtwj, jtwf = kern.jacobian(w, Et, tri, coef, area, 3 * m)
-    ref = np.einsum("tmkij,mjl->tmilk", dM, B) * np.sqrt(area)[None, :, None, None, None]
-    assert_allclose(Jw, ref.reshape(5, m * 6, K), atol=1e-12)
-    jtwf_ref = np.einsum("tmkil,tmil,m->tk", np.einsum("tmkij,mjl->tmkil", dM, B), M @ B, area)
-    assert_allclose(jtwf, jtwf_ref, atol=1e-10)
+    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
+    jtj, gtwj = kern.schur_terms(E2, w.T.copy(), tri, coef, area, 3 * m)
+    dMB = np.einsum("tmkij,mjl->tmkil", dM, B)  # (T, m, K, 3, 2)
+    assert_allclose(jtj, np.einsum("m,tmkil,tmjil->tkj", area, dMB, dMB), rtol=1e-12, atol=1e-12)
+    ref = np.zeros((3 * m, 3, len(w), K))
+    for t in range(m):
+        for l in range(3):
+            ref[tri[t, l]] += np.einsum("j,fkcj->cfk", coef[t, :, l], dMB[:, t])
+    assert_allclose(gtwj, ref, rtol=1e-12, atol=1e-12)
 
 
 # -- MeshIK on synthetic meshes ------------------------------------------------------------
