@@ -30,19 +30,23 @@ side), one Poisson solve of 3 columns (:class:`lipsync.sparse_cholesky.SparseCho
 ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
 pass of :func:`lipsync.meshik_kernels.residual` (energy and gradient from the per-triangle
 residual; the sums over the examples are matrix products per block of triangles). A
-Gauss-Newton iteration needs one evaluation; a Schur complement needs a solve of 3K columns
-more. :meth:`MeshIK.solve` with ``sequence=True`` (default) treats the frames as a clip: each
-frame starts from the previous frame's solution moved as ``w0`` moved between the two frames
-(a first-order prediction: on the ICT bench it starts 2.2x closer to the solution than either
-alone, and one evaluation replaces the two that picking the better of them took) and reuses the
-previous frame's model, which BFGS updates keep close to the true Hessian, so few Schur
-complements are computed. The chunks (blend) or lanes (solve) are shared out over ``threads`` threads: the
-kernels, the solves and the BLAS products run without the GIL. On this 2-core machine two
-threads gave 1.8x one thread for the blend and 1.7-2.0x for MeshIK. Per-frame vertex arrays
-are vertex-major ``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept
-per thread and reused (fresh ones cost page faults), so one MeshIK must not run two calls at
-once in one thread (it never does by itself); BLAS runs on one thread during
-:meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored after the call).
+Gauss-Newton iteration needs one evaluation. A Schur complement needs one pass of
+:func:`lipsync.meshik_kernels.schur_terms` and a lower-triangular solve of 3K columns (its
+projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` with
+``sequence=True`` (default) treats the frames as a clip: each frame starts from the better of
+``w0`` and the previous frame's solution moved as ``w0`` moved between the two frames (a
+first-order prediction: on the ICT bench 2.2x closer to the solution than the previous solution
+or ``w0`` at the median; ``w0`` stays a candidate because the energy of real heads has several
+minima) and reuses the previous frame's model, which BFGS updates keep close to the true
+Hessian, so few Schur complements are computed. The chunks (blend) or lanes (solve) are shared
+out over ``threads`` threads: the kernels, the solves and the BLAS products run without the
+GIL. On this 2-core machine two threads gave 1.8x one thread for the blend and 1.0-2.0x for
+MeshIK (the hypervisor's CPU steal varies: measured up to a third of the two cores while both
+ran). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's right-hand-side
+layout. Large work arrays are kept per thread and reused (fresh ones cost page faults), so one
+MeshIK must not run two calls at once in one thread (it never does by itself); BLAS runs on one
+thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored
+after the call).
 """
 
 import contextlib
@@ -414,13 +418,14 @@ class MeshIK:
         sequence : bool
             The frames are a sequence (consecutive frames of a clip). The frames are split
             into ``chunk`` contiguous segments solved side by side; within a segment each
-            frame starts from the previous frame's solution plus the change of ``w0``
-            between the two frames, and takes the previous frame's model as its first
-            Gauss-Newton model (refreshed after ``refresh`` iterations or a shortened step).
-            The gradient is exact, so this changes the path, not the minimum (where the
-            energy has several minima, a frame can settle in another one than from ``w0``);
-            it needs far fewer Poisson solves. False: every frame on its own from ``w0`` with a fresh
-            Schur complement (the reference path).
+            frame starts from ``w0`` or from the previous frame's solution plus the change of
+            ``w0`` between the two frames, whichever has the lower energy, and takes the
+            previous frame's Schur complement as its first Gauss-Newton model (refreshed
+            after ``refresh`` iterations or a shortened step). The gradient is exact, so this
+            changes the path, not the minimum (where the energy has several minima, a frame
+            can settle in another one than from ``w0`` alone); it needs far fewer Poisson
+            solves. False: every frame on its own from ``w0`` with a fresh Schur complement
+            (the reference path).
         threads : int
             Threads that share the lanes out; the kernels, solves and matrix products run
             without the GIL (the bookkeeping between them holds it). Each frame follows the
@@ -551,12 +556,14 @@ class MeshIK:
         A lane solves its frames one after another; the current frames of all lanes are
         evaluated together, and a lane whose frame is done starts its next frame in the same
         evaluation, so the batch stays full until the lanes run out. ``carry``: a lane's frame
-        starts from the lane's previous solution plus ``W0[frame] - W0[previous frame]``, with
-        the previous frame's model (else from ``W0`` with a fresh Schur complement). Each frame's path depends only on the frame and its lane's previous
-        frame, not on the other lanes. ``secant``: BFGS-update the model with the exact
-        gradients' differences between iterates, which adds the curvature Gauss-Newton leaves
-        out (the blend's second derivatives against the residual) and makes a reused model
-        improve. Steps are halved (up to 11 times) while the energy would rise.
+        starts from whichever of ``W0[frame]`` and the lane's previous solution plus
+        ``W0[frame] - W0[previous frame]`` has the lower energy, with the previous frame's
+        model (else from ``W0`` with a fresh Schur complement). Each frame's path depends only
+        on the frame and its lane's previous frame, not on the other lanes. ``secant``:
+        BFGS-update the model with the exact gradients' differences between iterates, which
+        adds the curvature Gauss-Newton leaves out (the blend's second derivatives against the
+        residual) and makes a reused model improve. Steps are halved (up to 11 times) while the
+        energy would rise.
         """
         nl, K, n = len(lanes), self.n_examples, self.n_vertices
         START, STEP, TRIAL, IDLE = 0, 1, 2, 3
@@ -615,23 +622,28 @@ class MeshIK:
             if len(starts) == 0 and len(trials) == 0:
                 return
             # one evaluation: the new frames' starting points and the lanes' trial steps; a
-            # carried frame starts from its lane's previous solution moved as w0 moved between
-            # the two frames, with the previous frame's model
+            # carried frame starts from the better of w0 and its lane's previous solution moved
+            # as w0 moved between the two frames, with the previous frame's model
             f_s = frame[starts]
-            Ws = W0[f_s]
             carried = starts[has_prev[starts]]
-            Ws[has_prev[starts]] = W_prev[carried] + W0[frame[carried]] - W0[F_prev[carried]]
-            Wn = np.concatenate([Ws, W[trials] + alpha[trials, None] * step[trials]])
-            En, Gn, xn = self._evaluate(system, Wn, base[np.concatenate([f_s, frame[trials]])], D, fixed_ids)
-            ns = len(starts)
-            W[starts], E[starts], G[starts] = Ws, En[:ns], Gn[:ns]
-            for j, l in enumerate(starts):
+            moved = W_prev[carried] + W0[frame[carried]] - W0[F_prev[carried]]
+            Wn = np.concatenate([W0[f_s], moved, W[trials] + alpha[trials, None] * step[trials]])
+            En, Gn, xn = self._evaluate(system, Wn, base[np.concatenate([f_s, frame[carried], frame[trials]])],
+                                        D, fixed_ids)
+            ns, nc = len(starts), len(carried)
+            pick = np.arange(ns)
+            if nc:
+                at_c = np.searchsorted(starts, carried)
+                better = En[ns:ns + nc] < En[at_c]
+                pick[at_c[better]] = ns + np.nonzero(better)[0]
+            W[starts], E[starts], G[starts] = Wn[pick], En[pick], Gn[pick]
+            for l, j in zip(starts, pick):
                 X[l] = (xn, j)
             H[carried] = H_prev[carried]
             stale[starts] = ~has_prev[starts]
             iters[starts], have_pair[starts], phase[starts] = 0, False, STEP
             # trial steps: halve where the energy would rise, else take them
-            k = ns + np.arange(len(trials))
+            k = ns + nc + np.arange(len(trials))
             worse = En[k] > E[trials] * (1 + 1e-12)
             retry = worse & (halvings[trials] < 11)
             alpha[trials[retry]] *= 0.5

@@ -11,13 +11,15 @@ divided by the frame count, measured after a warm-up call (numba compilation exc
 times and the load average are recorded too (the machine is shared).
 
 MeshIK runs three ways on the same targets: the fast default (``sequence=True``: frames in
-segments, warm start from the previous frame, reused and BFGS-updated Schur complement), the
-reference path (``sequence=False, secant=False``: every frame on its own, the older
-implementation's path) and a tight reference (reference path with ``tol=1e-9``) on the first
-``--reference-frames`` frames; the weight and mesh differences to the tight reference say how
-well each converged. ``meshik_per_frame_counts``: Poisson right-hand-side columns, Schur
-complements and frame evaluations (energy + gradient + mesh at one ``w``) per frame; an
-evaluation costs two passes over the active triangles and a 3-column solve.
+segments, each frame starting from the previous solution moved as the warm start moved, with a
+reused and BFGS-updated Schur complement), the reference path (``sequence=False,
+secant=False``: every frame on its own, the older implementation's path) and a tight
+reference (reference path with ``tol=1e-9``) on the first ``--reference-frames`` frames; the
+weight and mesh differences to the tight reference say how well each converged.
+``meshik_per_frame_counts`` (all frames; the reference path's: its frames): Poisson
+right-hand-side columns, Schur complements and frame evaluations (energy + gradient + mesh at
+one ``w``) per frame; an evaluation costs two passes over the active triangles and a 3-column
+solve.
 """
 
 import argparse
@@ -156,10 +158,10 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
     tight, _ = _timed(mk.solve, controls, targets[:n_ref], sequence=False, secant=False, tol=1e-9,
                       max_iter=100)
     fast_sub = mk.solve(controls, targets[:n_ref])
-    per_frame = lambda c: {k: v / n_ref for k, v in c.items()}  # noqa: E731
-    counts_fast = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref], threads=1)))
+    per_frame = lambda c, frames: {k: v / frames for k, v in c.items()}  # noqa: E731
+    counts_fast = per_frame(_solver_counts(lambda: mk.solve(controls, targets, threads=1)), solve_frames)
     counts_ref = per_frame(_solver_counts(lambda: mk.solve(controls, targets[:n_ref], sequence=False,
-                                                           secant=False, threads=1)))
+                                                           secant=False, threads=1)), n_ref)
     werr = np.abs(res.weights - weights[:solve_frames]).max(axis=1)
     perr = np.linalg.norm(res.points - pts[:solve_frames], axis=2).max(axis=1)
     w_lin = mk.linear_weights(controls, targets)
