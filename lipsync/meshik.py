@@ -246,11 +246,10 @@ class MeshIK:
         Ba = B[active]
         P = S @ Ba  # (K, ma, 3, 2)
         self.logs_, self.stretch_ = logs, S
-        # per triangle and example: log R_k (3) and S_k B (3x2); a frame's blend is w @ _Et[t]
-        self._Et = np.ascontiguousarray(
-            np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2).transpose(1, 0, 2))
-        # the same as (ma*9, K): blends of all frames are _E2 @ W.T, laid out (ma, 9, T)
-        self._E2 = np.ascontiguousarray(self._Et.transpose(0, 2, 1).reshape(-1, len(X)))
+        # per triangle, component (log R_k (3), S_k B (3x2)) and example: (ma*9, K); the blends
+        # of all frames are _E2 @ W.T, laid out (ma, 9, T)
+        self._E2 = np.ascontiguousarray(
+            np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2).transpose(1, 2, 0).reshape(-1, len(X)))
         self._tri = np.ascontiguousarray(F[active])
         self._coef = np.ascontiguousarray(g[active] * w[active, None, None])
         self._g = np.ascontiguousarray(g[active])

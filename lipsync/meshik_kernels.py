@@ -1,14 +1,15 @@
 """numba kernels of :mod:`lipsync.meshik`: the per-triangle nonlinear blend and its derivatives.
 
-Layouts. ``W (T, K)`` weights of T frames. ``Et (ma, K, 9)``: per active triangle and example
-the rotation vector ``log R_k`` (3) and ``S_k B`` (3x2, row-major); ``E2 (ma*9, K)`` the same
-data per component. The blends of all frames, ``Yt (ma, 9, T)`` (blended rotation vector ``r``
-and stretch ``S(w) B`` per triangle and frame), are one BLAS product ``E2 @ W.T``, and so is the
-contraction of :func:`residual`'s output with the examples (scalar loops over K inside the
-kernels were slower on the ICT head). Per-frame vertex arrays are vertex-major ``(n, 3, T)``
-(the solver's right-hand-side layout). The per-triangle, per-frame state ``St (ma, 12, T)``
-holds ``r`` (3), the Rodrigues coefficients ``a, b, c`` (3) and ``Q = R(r) S(w) B`` (3x2,
-row-major): what :func:`residual` needs, so the coefficients are computed once per evaluation.
+Layouts. ``W (T, K)`` weights of T frames. ``E2 (ma*9, K)``: per active triangle, component
+and example the rotation vector ``log R_k`` (3) and ``S_k B`` (3x2, row-major). The blends of
+all frames, ``Yt (ma, 9, T)`` (blended rotation vector ``r`` and stretch ``S(w) B`` per
+triangle and frame), are one BLAS product ``E2 @ W.T``, and so is the contraction of
+:func:`residual`'s output with the examples (scalar loops over K inside the kernels were slower
+on the ICT head; :func:`schur_terms`, which runs on few frames, loops over K instead).
+Per-frame vertex arrays are vertex-major ``(n, 3, T)`` (the solver's right-hand-side layout).
+The per-triangle, per-frame state ``St (ma, 12, T)`` holds ``r`` (3), the Rodrigues
+coefficients ``a, b, c`` (3) and ``Q = R(r) S(w) B`` (3x2, row-major): what :func:`residual`
+needs, so the coefficients are computed once per evaluation.
 Triangle-major layouts keep a triangle's frames together (frame-major per-triangle data,
 read triangle by triangle, cost TLB misses: 1.7x slower measured).
 
@@ -61,37 +62,13 @@ def rodrigues(t2):
 
 
 @njit(cache=True, inline="always")
-def _fill(M, p, q, r0, r1, r2, t2):
-    # M = I + p [r]_x + q (r r^T - t2 I)
-    M[0, 0] = 1.0 + q * (r0 * r0 - t2)
-    M[1, 1] = 1.0 + q * (r1 * r1 - t2)
-    M[2, 2] = 1.0 + q * (r2 * r2 - t2)
-    M[0, 1] = -p * r2 + q * r0 * r1
-    M[1, 0] = p * r2 + q * r0 * r1
-    M[0, 2] = p * r1 + q * r0 * r2
-    M[2, 0] = -p * r1 + q * r0 * r2
-    M[1, 2] = -p * r0 + q * r1 * r2
-    M[2, 1] = p * r0 + q * r1 * r2
-
-
-@njit(cache=True, inline="always")
 def _matrix(p, q, r0, r1, r2, t2):
-    """The entries (row-major) of ``I + p [r]_x + q (r r^T - t2 I)``, as :func:`_fill` (as
-    scalars, so the frame loops around it stay vectorisable)."""
+    """The entries (row-major) of ``I + p [r]_x + q (r r^T - t2 I)``, as scalars (so the frame
+    loops around it stay vectorisable): ``R(r)`` with the Rodrigues coefficients ``(a, b)``,
+    the left Jacobian ``J_l(r)`` with ``(b, c)``."""
     return (1.0 + q * (r0 * r0 - t2), -p * r2 + q * r0 * r1, p * r1 + q * r0 * r2,
             p * r2 + q * r0 * r1, 1.0 + q * (r1 * r1 - t2), -p * r0 + q * r1 * r2,
             -p * r1 + q * r0 * r2, p * r0 + q * r1 * r2, 1.0 + q * (r2 * r2 - t2))
-
-
-@njit(cache=True, inline="always")
-def _blend_one(W, f, e, y):
-    K = e.shape[0]
-    for i in range(9):
-        y[i] = 0.0
-    for k in range(K):
-        wk = W[f, k]
-        for i in range(9):
-            y[i] += wk * e[k, i]
 
 
 @njit(cache=True, nogil=True)

@@ -6,7 +6,6 @@ from numpy.testing import assert_allclose
 
 from lipsync import deformation as dg
 from lipsync.errors import ConvergenceError, InputError
-from lipsync import meshik_kernels as kern
 from lipsync.meshik import MeshIK, _bfgs
 
 
@@ -133,29 +132,14 @@ def test_blend_jacobian_matches_finite_differences():
     A = rng.normal(size=(K, m, 3, 3))
     S = np.eye(3) + 0.3 * (A + A.transpose(0, 1, 3, 2))
     w = rng.uniform(0, 0.6, size=(5, K))
-    M, dM = dg.nonlinear_blend(w, logs, S, with_jacobian=True)
+    _, dM = dg.nonlinear_blend(w, logs, S, with_jacobian=True)
     h = 1e-6
     for k in range(K):
         e = np.zeros(K)
         e[k] = h
         fd = (dg.nonlinear_blend(w + e, logs, S) - dg.nonlinear_blend(w - e, logs, S)) / (2 * h)
         assert_allclose(dM[:, :, k], fd, atol=1e-7)
-    # the fused kernel used by MeshIK.solve agrees with the numpy reference
-    B = np.linalg.qr(rng.normal(size=(m, 3, 2)))[0]
-    P = S @ B
-    Et = np.ascontiguousarray(np.concatenate([logs, P.reshape(K, m, 6)], axis=2).transpose(1, 0, 2))
-    tri = np.arange(3 * m).reshape(m, 3)
-    coef = rng.normal(size=(m, 2, 3))
-    area = rng.uniform(0.5, 2, m)
-    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
-    jtj, gtwj = kern.schur_terms(E2, w.T.copy(), tri, coef, area, 3 * m)
-    dMB = np.einsum("tmkij,mjl->tmkil", dM, B)  # (T, m, K, 3, 2)
-    assert_allclose(jtj, np.einsum("m,tmkil,tmjil->tkj", area, dMB, dMB), rtol=1e-12, atol=1e-12)
-    ref = np.zeros((3 * m, 3, len(w), K))
-    for t in range(m):
-        for l in range(3):
-            ref[tri[t, l]] += np.einsum("j,fkcj->cfk", coef[t, :, l], dMB[:, t])
-    assert_allclose(gtwj, ref, rtol=1e-12, atol=1e-12)
+    # (the kernels' derivatives are checked against this reference in test_meshik_kernels)
 
 
 # -- MeshIK on synthetic meshes ------------------------------------------------------------

@@ -87,6 +87,23 @@ def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
     assert_allclose(grad, np.einsum("m,fmkcj,fmcj->fk", area, dMB, res), rtol=1e-10, atol=1e-10)
 
 
+def test_schur_terms_match_numpy_reference(random_blend):
+    d = random_blend
+    W, Et, tri, g, area, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["n"]
+    T, ma, K = len(W), len(Et), W.shape[1]
+    coef = g * area[:, None, None]
+    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
+    jtj, gtwj = kern.schur_terms(E2, W.T.copy(), tri, coef, area, n)
+    _, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
+    dMB = np.einsum("tmkij,mjl->tmkil", dM, d["B"])  # (T, m, K, 3, 2)
+    assert_allclose(jtj, np.einsum("m,tmkil,tmjil->tkj", area, dMB, dMB), rtol=1e-11, atol=1e-11)
+    ref = np.zeros((n, 3, T, K))
+    for t in range(ma):
+        for l in range(3):
+            ref[tri[t, l]] += np.einsum("j,fkcj->cfk", coef[t, :, l], dMB[:, t])
+    assert_allclose(gtwj, ref, rtol=1e-11, atol=1e-11)
+
+
 @pytest.fixture(scope="module")
 def moving_anchor():
     """Grid whose examples also move the anchor (so the anchor terms of the gradient count)."""
