@@ -248,8 +248,8 @@ class MeshIK:
         self.logs_, self.stretch_ = logs, S
         # per triangle, component (log R_k (3), S_k B (3x2)) and example: (ma*9, K); the blends
         # of all frames are _E2 @ W.T, laid out (ma, 9, T)
-        self._E2 = np.ascontiguousarray(
-            np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2).transpose(1, 2, 0).reshape(-1, len(X)))
+        Et = np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2)  # (K, ma, 9)
+        self._E2 = np.ascontiguousarray(Et.transpose(1, 2, 0).reshape(-1, len(X)))
         self._tri = np.ascontiguousarray(F[active])
         self._coef = np.ascontiguousarray(g[active] * w[active, None, None])
         self._g = np.ascontiguousarray(g[active])
