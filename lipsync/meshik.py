@@ -573,8 +573,8 @@ class MeshIK:
         # a lane's current mesh: (evaluated batch, its column); copying the columns out of
         # every batch cost 15 ms a batch of 16 (strided), a tenth of the evaluation
         X = [None] * nl
-        F_prev = np.zeros(nl, dtype=np.int64)
-        H, H_prev, W_prev = np.zeros((nl, K, K)), np.zeros((nl, K, K)), np.zeros((nl, K))
+        # a lane's previous solution as an offset from its w0: the next frame's moved start
+        H, H_prev, offset = np.zeros((nl, K, K)), np.zeros((nl, K, K)), np.zeros((nl, K))
         has_prev, stale, have_pair = np.zeros(nl, bool), np.ones(nl, bool), np.zeros(nl, bool)
         s_last, g_last, g_step = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros((nl, K))
         step, alpha, halvings = np.zeros((nl, K)), np.ones(nl), np.zeros(nl, dtype=np.int64)
@@ -583,7 +583,7 @@ class MeshIK:
         def done(ls, ok):
             for l in ls:
                 finish(frame[l], W[l].copy(), X[l][0][:, :, X[l][1]], iters[l], ok, E[l])
-                W_prev[l], H_prev[l], has_prev[l], F_prev[l] = W[l], H[l], carry, frame[l]
+                offset[l], H_prev[l], has_prev[l] = W[l] - W0[frame[l]], H[l], carry
                 X[l] = None
                 pos[l] += 1
                 if pos[l] < len(lanes[l]):
@@ -625,7 +625,7 @@ class MeshIK:
             # as w0 moved between the two frames, with the previous frame's model
             f_s = frame[starts]
             carried = starts[has_prev[starts]]
-            moved = W_prev[carried] + W0[frame[carried]] - W0[F_prev[carried]]
+            moved = W0[frame[carried]] + offset[carried]
             Wn = np.concatenate([W0[f_s], moved, W[trials] + alpha[trials, None] * step[trials]])
             En, Gn, xn = self._evaluate(system, Wn, base[np.concatenate([f_s, frame[carried], frame[trials]])],
                                         D, fixed_ids)
