@@ -28,8 +28,9 @@ Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``
 :func:`lipsync.meshik_kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
 side), one Poisson solve of 3 columns (:class:`lipsync.sparse_cholesky.SparseCholesky`: on the
 ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
-pass of :func:`lipsync.meshik_kernels.residual` (energy and gradient from the per-triangle
-residual; the sums over the examples are matrix products per block of triangles). A
+pass of :func:`lipsync.meshik_kernels.residual` (the blend again, energy and gradient from the
+per-triangle residual; the sums over the examples are matrix products per block of triangles;
+on the ICT head the two passes take about 3.2 ms a frame at 16 frames a call, 4.6 ms at 8). A
 Gauss-Newton iteration needs one evaluation. A Schur complement needs one pass of
 :func:`lipsync.meshik_kernels.schur_terms` and a lower-triangular solve of 3K columns (its
 projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` with
@@ -246,14 +247,14 @@ class MeshIK:
         Ba = B[active]
         P = S @ Ba  # (K, ma, 3, 2)
         self.logs_, self.stretch_ = logs, S
-        # per triangle, component (log R_k (3), S_k B (3x2)) and example: (ma*9, K); the blends
-        # of all frames are _E2 @ W.T, laid out (ma, 9, T)
+        # per active triangle, example and component: log R_k (3), S_k B (3x2), in the kernels'
+        # blocks; the per-triangle arrays zero-padded to whole blocks
         Et = np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2)  # (K, ma, 9)
-        self._E2 = np.ascontiguousarray(Et.transpose(1, 2, 0).reshape(-1, len(X)))
-        self._tri = np.ascontiguousarray(F[active])
-        self._coef = np.ascontiguousarray(g[active] * w[active, None, None])
-        self._g = np.ascontiguousarray(g[active])
-        self._area = np.ascontiguousarray(w[active])
+        self._E2 = kern.example_blocks(Et.transpose(1, 0, 2))
+        self._tri = kern.triangle_blocks(F[active])
+        self._coef = kern.triangle_blocks(g[active] * w[active, None, None])
+        self._g = kern.triangle_blocks(g[active])
+        self._area = kern.triangle_blocks(w[active])
         # static triangles: target s B_t with s = sum(w)
         self._s_tri = np.ascontiguousarray(F[static])
         self._s_g = np.ascontiguousarray(g[static])
@@ -298,14 +299,11 @@ class MeshIK:
 
     # Per-frame vertex arrays are vertex-major (n, 3, T): the layout the solver takes as
     # right-hand sides (n, 3T), so no transposes between the kernels and the solves.
-    def _rhs(self, W, want_state=False):
-        """G^T A M(w) B over all vertices (n, 3, T); and the blend state (ma, 12, T) if wanted."""
-        ma = len(self.active_)
-        St = self._buffer("St", (ma, 12, len(W))) if want_state else np.empty((1, 12, 1))
-        rhs, _ = kern.blend_rhs(self._E2, np.ascontiguousarray(W.T), W.sum(axis=1), self._tri, self._coef,
-                                self._area, self._g0, St, want_state,
+    def _rhs(self, W):
+        """G^T A M(w) B over all vertices (n, 3, T)."""
+        rhs, _ = kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,
                                 self._buffer("rhs", (self.n_vertices, 3, len(W))))
-        return rhs, St
+        return rhs
 
     def _poisson(self, system, rhs, fixed_pos, x=None):
         """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
@@ -353,7 +351,7 @@ class MeshIK:
         def run(my_starts):
             for i in my_starts:
                 Wc = W[i:i + chunk]
-                rhs, _ = self._rhs(Wc)
+                rhs = self._rhs(Wc)
                 x = self._poisson(self._blend_system, rhs, self._fixed_positions(Wc, D),
                                   self._buffer("x", (self.n_vertices, 3, len(Wc))))
                 out[i:i + chunk] = x.transpose(2, 0, 1)
@@ -517,9 +515,9 @@ class MeshIK:
     def _evaluate(self, system, W, base, D, fixed_ids):
         """Energy (T,), negative half-gradient psi^T A e (T, K) and the mesh x (n, 3, T) at W."""
         n = self.n_vertices
-        rhs, St = self._rhs(W, want_state=True)
+        rhs = self._rhs(W)
         x = self._poisson(system, rhs, self._fixed_positions(W, D, base))
-        E, grad = kern.residual(St, x, self._tri, self._g, self._area, self._E2)
+        E, grad = kern.residual(self._E2, W, x, self._tri, self._g, self._area)
         Es, gs = kern.static_residual(x, W.sum(axis=1), self._s_tri, self._s_g, self._s_area, self._s_B)
         # the fixed vertices move with w (anchors follow the linear blend): their residual force
         gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids]
@@ -530,7 +528,7 @@ class MeshIK:
         K = self.n_examples
         free = system.free
         nt = len(W)
-        jtwj, gtwj = kern.schur_terms(self._E2, np.ascontiguousarray(W.T), self._tri, self._coef, self._area,
+        jtwj, gtwj = kern.schur_terms(self._E2, np.ascontiguousarray(W), self._tri, self._coef, self._area,
                                       self.n_vertices)
         gtwj += self._g0[:, :, None, None]  # (n, 3, t, K)
         Dflat = D.transpose(1, 2, 0).reshape(-1, K)  # (|C|*3, K)

@@ -1,22 +1,27 @@
 """numba kernels of :mod:`lipsync.meshik`: the per-triangle nonlinear blend and its derivatives.
 
-Layouts. ``W (T, K)`` weights of T frames. ``E2 (ma*9, K)``: per active triangle, component
-and example the rotation vector ``log R_k`` (3) and ``S_k B`` (3x2, row-major). The blends of
-all frames, ``Yt (ma, 9, T)`` (blended rotation vector ``r`` and stretch ``S(w) B`` per
-triangle and frame), are one BLAS product ``E2 @ W.T``, and so is the contraction of
-:func:`residual`'s output with the examples (scalar loops over K inside the kernels were slower
-on the ICT head; :func:`schur_terms`, which runs on few frames, loops over K instead).
-Per-frame vertex arrays are vertex-major ``(n, 3, T)`` (the solver's right-hand-side layout).
-The per-triangle, per-frame state ``St (ma, 12, T)`` holds ``r`` (3), the Rodrigues
-coefficients ``a, b, c`` (3) and ``Q = R(r) S(w) B`` (3x2, row-major): what :func:`residual`
-needs, so the coefficients are computed once per evaluation.
-Triangle-major layouts keep a triangle's frames together (frame-major per-triangle data,
-read triangle by triangle, cost TLB misses: 1.7x slower measured).
+Layouts. ``W (T, K)`` weights of T frames. The active triangles are taken in blocks of
+:data:`TRIANGLE_BLOCK`; the per-triangle arrays (``tri``, ``coef``, ``g``, ``area``) are
+zero-padded to whole blocks (:func:`triangle_blocks`; a padded triangle has zero area and
+coefficients and adds nothing). ``E2 (nb, 9 B, K)`` (:func:`example_blocks`): per block, per
+component and triangle (component-major), per example the rotation vector ``log R_k`` (3) and
+``S_k B`` (3x2, row-major). The blends of a block's triangles for all frames (blended rotation
+vector ``r`` and stretch ``S(w) B``) are one BLAS product ``E2[b] @ W.T``, which comes out
+structure-of-arrays: row ``i`` holds component ``i`` of all (triangle, frame) pairs. So do the
+work rows of the kernels, so their loops run over a block's ``B x S`` pairs, long and
+contiguous, and the compiler vectorises them. ``S`` is the number of frame slots (``T``
+rounded up to :data:`FRAME_SLOTS`, padded frames have zero weights), a compile-time
+constant of the kernels (:func:`_frame_kernels` builds one set per ``S``): with a constant
+row length the rows' offsets are constants, which the vectoriser needs to prove that the
+loops' loads and stores do not overlap (with runtime offsets it gives up, and the loops ran
+scalar, 3x slower).
 
-Loops run triangles outside, frames inside, and every per-triangle quantity is contiguous over
-the frames, so the frame loops are branch-free straight-line code the compiler vectorises
-(the rare rotations beyond the series' range are fixed up in a separate loop): 1.3-1.7x
-faster than one frame at a time on the ICT head.
+``E2`` (44 MB on the ICT head) is read once a pass, block by block, and used twice while the
+block is in cache: :func:`residual` forms the blend again rather than reading back a state
+stored by :func:`blend_rhs` (12 numbers per triangle and frame, written and read back: more
+memory traffic than another read of ``E2`` from 8 frames on; measured on the ICT head, the
+residual pass went from 2.6-3.0 to 1.9 ms a frame at 16 frames). Per-frame vertex arrays are
+vertex-major ``(n, 3, T)`` (the solver's right-hand-side layout).
 
 The kernels are serial and release the GIL: on the shared 2-core machine numba's thread
 pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
@@ -26,14 +31,47 @@ pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
 import numpy as np
 from numba import njit
 
-#: Triangles whose blends are formed (and whose gradient terms are summed) per matrix product:
-#: 256 triangles x 9 x 16 frames is 0.3 MB, within the cache.
-TRIANGLE_BLOCK = 256
+#: Triangles per block: a block's work rows (36 rows of 128 x S numbers, 1.2 MB at S = 32) and
+#: its slice of the examples stay within the 2nd-level cache (4 MB here). 256 triangles were as
+#: fast up to 16 frames and 1.6x slower at 32.
+TRIANGLE_BLOCK = 128
+
+#: The frame counts the kernels are compiled for (each costs a few seconds of compilation on
+#: first use, then comes from numba's cache); a call takes the smallest that holds its frames,
+#: more than 64 frames are split into several calls.
+FRAME_SLOTS = (2, 4, 8, 12, 16, 24, 32, 48, 64)
 
 #: Below this squared angle (rad^2) the Rodrigues coefficients come from their Taylor series,
 #: truncated where the next term is below 1e-19 (exact in double precision); above, from
 #: sin/cos. Over 99 % of the blended rotations of a face are this small.
 SERIES_T2 = 0.25
+
+
+def example_blocks(Et):
+    """The examples' per-triangle data ``Et (ma, K, 9)`` in the kernels' layout ``(nb, 9 B, K)``."""
+    Et = np.asarray(Et, dtype=np.float64)
+    ma, K, _ = Et.shape
+    nb = -(-ma // TRIANGLE_BLOCK)
+    E = np.zeros((nb * TRIANGLE_BLOCK, 9, K))
+    E[:ma] = Et.transpose(0, 2, 1)
+    return np.ascontiguousarray(E.reshape(nb, TRIANGLE_BLOCK, 9, K).transpose(0, 2, 1, 3)
+                                .reshape(nb, 9 * TRIANGLE_BLOCK, K))
+
+
+def triangle_blocks(a):
+    """A per-triangle array, zero-padded along its first axis to whole blocks."""
+    a = np.asarray(a)
+    out = np.zeros((-(-len(a) // TRIANGLE_BLOCK) * TRIANGLE_BLOCK,) + a.shape[1:], dtype=a.dtype)
+    out[:len(a)] = a
+    return out
+
+
+def frame_slots(T):
+    """The smallest of :data:`FRAME_SLOTS` that holds ``T`` frames."""
+    for S in FRAME_SLOTS:
+        if T <= S:
+            return S
+    raise ValueError(f"{T} frames: at most {FRAME_SLOTS[-1]} per kernel call")
 
 
 @njit(cache=True, inline="always")
@@ -71,185 +109,273 @@ def _matrix(p, q, r0, r1, r2, t2):
             -p * r1 + q * r0 * r2, p * r0 + q * r1 * r2, 1.0 + q * (r2 * r2 - t2))
 
 
-@njit(cache=True, nogil=True)
-def blend_rhs(E2, Wt, s, tri, coef, area, g0, St, want_state, rhs):
-    """``G^T A M(w) B`` (n, 3, T) into ``rhs`` and ``sum_t a_t |M B|^2`` (T,), active triangles.
-
-    ``E2 (ma*9, K)`` the examples, ``Wt (K, T)`` the weights (the blends ``E2 @ Wt`` are formed
-    block by block, :data:`TRIANGLE_BLOCK` triangles at a time, so they stay in cache);
-    ``coef (ma, 2, 3)``: the area-weighted gradient coefficients; the static triangles add
-    ``s_f g0`` (g0 (n, 3), s (T,) the weight sums). Fills ``St`` if ``want_state``. A
-    triangle's targets are computed for all frames first, so its scatter into ``rhs`` runs
-    over contiguous frames.
-    """
-    ma, T = tri.shape[0], Wt.shape[1]
-    n = g0.shape[0]
-    for v in range(n):
-        for c in range(3):
-            for f in range(T):
-                rhs[v, c, f] = g0[v, c] * s[f]
-    fwf = np.zeros(T)
-    scratch = np.empty((12, T))
-    for t0 in range(0, ma, TRIANGLE_BLOCK):
-        t1 = min(ma, t0 + TRIANGLE_BLOCK)
-        Yb = np.dot(E2[9 * t0:9 * t1], Wt).reshape((t1 - t0, 9, T))
-        for t in range(t0, t1):
-            _blend_triangle(Yb[t - t0], t, tri, coef, area, St, want_state, rhs, fwf, scratch)
-    return rhs, fwf
+@njit(cache=True, inline="always")
+def _slots(W, S):
+    """``W (T, K)`` transposed into ``(K, S)``, the frames beyond T zero."""
+    T, K = W.shape
+    Wt = np.zeros((K, S))
+    for f in range(T):
+        for k in range(K):
+            Wt[k, f] = W[f, k]
+    return Wt
 
 
 @njit(cache=True, inline="always")
-def _blend_triangle(y, t, tri, coef, area, St, want_state, rhs, fwf, scratch):
-    T = y.shape[1]
-    at = area[t]
-    st = St[t] if want_state else scratch
-    cf = st[3:6]
-    m = st[6:12]
-    for f in range(T):
-        t2 = y[0, f] * y[0, f] + y[1, f] * y[1, f] + y[2, f] * y[2, f]
-        a, b, c3 = _series(t2)
-        cf[0, f] = a
-        cf[1, f] = b
-        cf[2, f] = c3
-    for f in range(T):
-        t2 = y[0, f] * y[0, f] + y[1, f] * y[1, f] + y[2, f] * y[2, f]
-        if t2 >= SERIES_T2:
-            cf[0, f], cf[1, f], cf[2, f] = rodrigues(t2)
-    for f in range(T):
-        r0, r1, r2 = y[0, f], y[1, f], y[2, f]
+def _blend_rows(y, work, L):
+    """The blend of a block's rows (length ``L``, a constant in the kernels that inline this).
+
+    ``y (9 L)``: ``r`` (3 rows) and ``S(w) B`` (6). Into ``work (10 L)``: the Rodrigues
+    coefficients ``a, b, c`` (3), ``Q = R(r) S(w) B`` (6, row-major) and ``|Q|^2``.
+    """
+    for j in range(L):
+        r0, r1, r2 = y[j], y[L + j], y[2 * L + j]
+        a, b, c3 = _series(r0 * r0 + r1 * r1 + r2 * r2)
+        work[j] = a
+        work[L + j] = b
+        work[2 * L + j] = c3
+    for j in range(L):
+        r0, r1, r2 = y[j], y[L + j], y[2 * L + j]
         t2 = r0 * r0 + r1 * r1 + r2 * r2
-        a, b = cf[0, f], cf[1, f]
-        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
-        y3, y4, y5, y6, y7, y8 = y[3, f], y[4, f], y[5, f], y[6, f], y[7, f], y[8, f]
+        if t2 >= SERIES_T2:
+            work[j], work[L + j], work[2 * L + j] = rodrigues(t2)
+    for j in range(L):
+        r0, r1, r2 = y[j], y[L + j], y[2 * L + j]
+        t2 = r0 * r0 + r1 * r1 + r2 * r2
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(work[j], work[L + j], r0, r1, r2, t2)
+        y3, y4, y5, y6, y7, y8 = y[3 * L + j], y[4 * L + j], y[5 * L + j], y[6 * L + j], y[7 * L + j], y[8 * L + j]
         m00 = R00 * y3 + R01 * y5 + R02 * y7
         m01 = R00 * y4 + R01 * y6 + R02 * y8
         m10 = R10 * y3 + R11 * y5 + R12 * y7
         m11 = R10 * y4 + R11 * y6 + R12 * y8
         m20 = R20 * y3 + R21 * y5 + R22 * y7
         m21 = R20 * y4 + R21 * y6 + R22 * y8
-        m[0, f], m[1, f], m[2, f], m[3, f], m[4, f], m[5, f] = m00, m01, m10, m11, m20, m21
-        fwf[f] += at * (m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11 + m20 * m20 + m21 * m21)
-    if want_state:
-        for i in range(3):
-            for f in range(T):
-                st[i, f] = y[i, f]
-    for l in range(3):
-        v = tri[t, l]
-        c0, c1 = coef[t, 0, l], coef[t, 1, l]
-        for c in range(3):
-            for f in range(T):
-                rhs[v, c, f] += c0 * m[2 * c, f] + c1 * m[2 * c + 1, f]
+        work[3 * L + j] = m00
+        work[4 * L + j] = m01
+        work[5 * L + j] = m10
+        work[6 * L + j] = m11
+        work[7 * L + j] = m20
+        work[8 * L + j] = m21
+        work[9 * L + j] = m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11 + m20 * m20 + m21 * m21
 
 
-@njit(cache=True, nogil=True)
-def residual(St, x, tri, g, area, E2):
-    """Energy ``sum a |D(x) - Q|^2`` (T,) and ``grad (T, K)``, over the active triangles.
+@njit(cache=True, inline="always")
+def _residual_rows(y, work, dx, z, L):
+    """The residual of a block's rows: from :func:`_blend_rows`' ``y``, ``work`` and ``dx (7 L)``
+    (``D_t(x)`` (6 rows), the area), into ``z (10 L)`` the area-weighted residual's
+    contraction with the blend's derivatives (9) and the energy ``a |D(x) - Q|^2``."""
+    for j in range(L):
+        r0, r1, r2 = y[j], y[L + j], y[2 * L + j]
+        t2 = r0 * r0 + r1 * r1 + r2 * r2
+        a, b, c3 = work[j], work[L + j], work[2 * L + j]
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
+        J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
+        q00, q01, q10 = work[3 * L + j], work[4 * L + j], work[5 * L + j]
+        q11, q20, q21 = work[6 * L + j], work[7 * L + j], work[8 * L + j]
+        d00 = dx[j] - q00
+        d01 = dx[L + j] - q01
+        d10 = dx[2 * L + j] - q10
+        d11 = dx[3 * L + j] - q11
+        d20 = dx[4 * L + j] - q20
+        d21 = dx[5 * L + j] - q21
+        at = dx[6 * L + j]
+        e00, e01, e10, e11, e20, e21 = at * d00, at * d01, at * d10, at * d11, at * d20, at * d21
+        z[9 * L + j] = e00 * d00 + e01 * d01 + e10 * d10 + e11 * d11 + e20 * d20 + e21 * d21
+        # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
+        z0 = q10 * e20 - q20 * e10 + q11 * e21 - q21 * e11
+        z1 = q20 * e00 - q00 * e20 + q21 * e01 - q01 * e21
+        z2 = q00 * e10 - q10 * e00 + q01 * e11 - q11 * e01
+        z[j] = J00 * z0 + J10 * z1 + J20 * z2
+        z[L + j] = J01 * z0 + J11 * z1 + J21 * z2
+        z[2 * L + j] = J02 * z0 + J12 * z1 + J22 * z2
+        # <R (S_k B), e> = <S_k B, R^T e>
+        z[3 * L + j] = R00 * e00 + R10 * e10 + R20 * e20
+        z[4 * L + j] = R00 * e01 + R10 * e11 + R20 * e21
+        z[5 * L + j] = R01 * e00 + R11 * e10 + R21 * e20
+        z[6 * L + j] = R01 * e01 + R11 * e11 + R21 * e21
+        z[7 * L + j] = R02 * e00 + R12 * e10 + R22 * e20
+        z[8 * L + j] = R02 * e01 + R12 * e11 + R22 * e21
+
+
+_FRAME_KERNELS = {}
+
+
+def _frame_kernels(S):
+    """``(blend_rhs, residual)`` compiled for ``S`` frame slots: work rows of ``L = B S``.
+
+    They write into output arguments and return nothing: returning arrays from several cached
+    closures compiled in different processes failed to load (numba 0.68 boxed the result with
+    a missing dtype, "NRT_adapt_ndarray_to_python: descr is NULL").
+    """
+    if S in _FRAME_KERNELS:
+        return _FRAME_KERNELS[S]
+    B = TRIANGLE_BLOCK
+    L = B * S
+
+    @njit(cache=True, nogil=True)
+    def blend_rhs(E2, W, tri, coef, area, g0, rhs, fwf):
+        T = W.shape[0]
+        Wt = _slots(W, S)
+        s = np.zeros(T)
+        for f in range(T):
+            s[f] = W[f].sum()
+        for v in range(g0.shape[0]):
+            for c in range(3):
+                for f in range(T):
+                    rhs[v, c, f] = g0[v, c] * s[f]
+        fwf[:] = 0.0
+        y = np.empty((9 * B, S))
+        yf = y.reshape(-1)
+        work = np.empty(10 * L)
+        for blk in range(E2.shape[0]):
+            np.dot(E2[blk], Wt, y)
+            _blend_rows(yf, work, L)
+            for u in range(B):
+                t = blk * B + u
+                at = area[t]
+                for f in range(T):
+                    fwf[f] += at * work[9 * L + u * S + f]
+                for l in range(3):
+                    v = tri[t, l]
+                    c0, c1 = coef[t, 0, l], coef[t, 1, l]
+                    for c in range(3):
+                        p = (3 + 2 * c) * L + u * S
+                        for f in range(T):
+                            rhs[v, c, f] += c0 * work[p + f] + c1 * work[p + L + f]
+
+    @njit(cache=True, nogil=True)
+    def residual(E2, W, x, tri, g, area, energy, grad):
+        T, K = W.shape
+        Wt = _slots(W, S)
+        energy[:] = 0.0
+        gs = np.zeros((S, K))
+        y = np.empty((9 * B, S))
+        yf = y.reshape(-1)
+        work = np.empty(10 * L)
+        dx = np.zeros(7 * L)  # the frames beyond T stay 0
+        z = np.empty((10 * B, S))
+        zf = z.reshape(-1)
+        for blk in range(E2.shape[0]):
+            np.dot(E2[blk], Wt, y)
+            _blend_rows(yf, work, L)
+            for u in range(B):
+                t = blk * B + u
+                v0, v1, v2 = tri[t, 0], tri[t, 1], tri[t, 2]
+                g00, g01, g02 = g[t, 0, 0], g[t, 0, 1], g[t, 0, 2]
+                g10, g11, g12 = g[t, 1, 0], g[t, 1, 1], g[t, 1, 2]
+                for c in range(3):
+                    p = 2 * c * L + u * S
+                    for f in range(T):
+                        xa, xb, xc = x[v0, c, f], x[v1, c, f], x[v2, c, f]
+                        dx[p + f] = g00 * xa + g01 * xb + g02 * xc
+                        dx[p + L + f] = g10 * xa + g11 * xb + g12 * xc
+                at = area[t]
+                for f in range(S):
+                    dx[6 * L + u * S + f] = at
+            _residual_rows(yf, work, dx, zf, L)
+            for u in range(B):
+                for f in range(T):
+                    energy[f] += zf[9 * L + u * S + f]
+            gs += np.dot(z[:9 * B].T, E2[blk])
+        grad[:] = gs[:T]
+
+    _FRAME_KERNELS[S] = blend_rhs, residual
+    return _FRAME_KERNELS[S]
+
+
+def blend_rhs(E2, W, tri, coef, area, g0, rhs):
+    """``G^T A M(w) B`` (n, 3, T) into ``rhs`` and ``sum_t a_t |M B|^2`` (T,), active triangles.
+
+    ``E2`` from :func:`example_blocks`, ``W (T, K)`` the weights, ``tri``, ``coef (ma', 2, 3)``
+    (the area-weighted gradient coefficients) and ``area`` padded (:func:`triangle_blocks`);
+    the static triangles add ``s_f g0`` (``g0 (n, 3)``, ``s`` the weight sums). Returns
+    ``(rhs, fwf)``.
+    """
+    W = np.ascontiguousarray(W, dtype=np.float64)
+    T, top = len(W), FRAME_SLOTS[-1]
+    fwf = np.empty(T)
+    if T <= top:
+        _frame_kernels(frame_slots(T))[0](E2, W, tri, coef, area, g0, rhs, fwf)
+        return rhs, fwf
+    for i in range(0, T, top):
+        part = np.empty(rhs.shape[:2] + (min(top, T - i),))
+        _frame_kernels(frame_slots(part.shape[2]))[0](E2, W[i:i + top], tri, coef, area, g0, part, fwf[i:i + top])
+        rhs[:, :, i:i + top] = part
+    return rhs, fwf
+
+
+def residual(E2, W, x, tri, g, area):
+    """Energy ``sum a |D(x) - Q|^2`` (T,) and ``grad (T, K)`` over the active triangles, ``Q = M B``.
 
     ``grad[f, k] = sum_t <dQ_t/dw_k, a_t (D_t(x) - Q_t)>``: per triangle the residual's
-    contraction ``z (9, T)`` with the derivatives of the blend, summed against the examples
-    ``E2 (ma*9, K)`` by one matrix product per :data:`TRIANGLE_BLOCK` triangles. ``St`` from
-    :func:`blend_rhs`, ``x (n, 3, T)``, ``g (ma, 2, 3)`` the unweighted coefficients.
+    contraction ``z (9)`` with the derivatives of the blend, summed against the examples by one
+    matrix product per block. ``x (n, 3, T)``; ``g (ma', 2, 3)`` the unweighted coefficients;
+    the rest as in :func:`blend_rhs`.
     """
-    ma, T = St.shape[0], St.shape[2]
-    energy = np.zeros(T)
-    grad = np.zeros((T, E2.shape[1]))
-    zb = np.empty((TRIANGLE_BLOCK, 9, T))
-    for t0 in range(0, ma, TRIANGLE_BLOCK):
-        t1 = min(ma, t0 + TRIANGLE_BLOCK)
-        for t in range(t0, t1):
-            at = area[t]
-            st = St[t]
-            z9 = zb[t - t0]
-            v0, v1, v2 = tri[t, 0], tri[t, 1], tri[t, 2]
-            g00, g01, g02 = g[t, 0, 0], g[t, 0, 1], g[t, 0, 2]
-            g10, g11, g12 = g[t, 1, 0], g[t, 1, 1], g[t, 1, 2]
-            for f in range(T):
-                r0, r1, r2 = st[0, f], st[1, f], st[2, f]
-                t2 = r0 * r0 + r1 * r1 + r2 * r2
-                a, b, c3 = st[3, f], st[4, f], st[5, f]
-                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
-                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
-                x00, x01, x02 = x[v0, 0, f], x[v1, 0, f], x[v2, 0, f]
-                x10, x11, x12 = x[v0, 1, f], x[v1, 1, f], x[v2, 1, f]
-                x20, x21, x22 = x[v0, 2, f], x[v1, 2, f], x[v2, 2, f]
-                q00, q01, q10, q11, q20, q21 = st[6, f], st[7, f], st[8, f], st[9, f], st[10, f], st[11, f]
-                d00 = g00 * x00 + g01 * x01 + g02 * x02 - q00
-                d01 = g10 * x00 + g11 * x01 + g12 * x02 - q01
-                d10 = g00 * x10 + g01 * x11 + g02 * x12 - q10
-                d11 = g10 * x10 + g11 * x11 + g12 * x12 - q11
-                d20 = g00 * x20 + g01 * x21 + g02 * x22 - q20
-                d21 = g10 * x20 + g11 * x21 + g12 * x22 - q21
-                energy[f] += at * (d00 * d00 + d01 * d01 + d10 * d10 + d11 * d11 + d20 * d20 + d21 * d21)
-                e00, e01, e10, e11, e20, e21 = at * d00, at * d01, at * d10, at * d11, at * d20, at * d21
-                # <[omega_k]_x Q, e> = omega_k . sum_j q_j x e_j and omega_k = Jl log_k
-                z0 = q10 * e20 - q20 * e10 + q11 * e21 - q21 * e11
-                z1 = q20 * e00 - q00 * e20 + q21 * e01 - q01 * e21
-                z2 = q00 * e10 - q10 * e00 + q01 * e11 - q11 * e01
-                z9[0, f] = J00 * z0 + J10 * z1 + J20 * z2
-                z9[1, f] = J01 * z0 + J11 * z1 + J21 * z2
-                z9[2, f] = J02 * z0 + J12 * z1 + J22 * z2
-                # <R (S_k B), e> = <S_k B, R^T e>
-                z9[3, f] = R00 * e00 + R10 * e10 + R20 * e20
-                z9[4, f] = R00 * e01 + R10 * e11 + R20 * e21
-                z9[5, f] = R01 * e00 + R11 * e10 + R21 * e20
-                z9[6, f] = R01 * e01 + R11 * e11 + R21 * e21
-                z9[7, f] = R02 * e00 + R12 * e10 + R22 * e20
-                z9[8, f] = R02 * e01 + R12 * e11 + R22 * e21
-        grad += np.dot(zb[:t1 - t0].reshape(((t1 - t0) * 9, T)).T, E2[9 * t0:9 * t1])
+    W = np.ascontiguousarray(W, dtype=np.float64)
+    T, top = len(W), FRAME_SLOTS[-1]
+    energy, grad = np.empty(T), np.empty((T, W.shape[1]))
+    for i in range(0, T, top):
+        j = min(T, i + top)
+        _frame_kernels(frame_slots(j - i))[1](E2, W[i:j], np.ascontiguousarray(x[:, :, i:j]), tri, g, area,
+                                              energy[i:j], grad[i:j])
     return energy, grad
 
 
 @njit(cache=True, nogil=True)
 def static_residual(x, s, tri, g, area, B):
     """Static triangles (target ``s B``): energy (T,) and ``sum a <D(x) - s B, B>`` (T,)."""
-    ms = tri.shape[0]
     T = x.shape[2]
     energy = np.zeros(T)
     grad = np.zeros(T)
-    for t in range(ms):
+    for t in range(tri.shape[0]):
         at = area[t]
-        for f in range(T):
-            for c in range(3):
-                for j in range(2):
-                    d = g[t, j, 0] * x[tri[t, 0], c, f] + g[t, j, 1] * x[tri[t, 1], c, f] \
-                        + g[t, j, 2] * x[tri[t, 2], c, f] - s[f] * B[t, c, j]
+        v0, v1, v2 = tri[t, 0], tri[t, 1], tri[t, 2]
+        for c in range(3):
+            for j in range(2):
+                g0, g1, g2, bcj = g[t, j, 0], g[t, j, 1], g[t, j, 2], B[t, c, j]
+                for f in range(T):
+                    d = g0 * x[v0, c, f] + g1 * x[v1, c, f] + g2 * x[v2, c, f] - s[f] * bcj
                     energy[f] += at * d * d
-                    grad[f] += at * d * B[t, c, j]
+                    grad[f] += at * d * bcj
     return energy, grad
 
 
 @njit(cache=True, nogil=True)
-def schur_terms(E2, Wt, tri, coef, area, n):
+def schur_terms(E2, W, tri, coef, area, n):
     """The blend's derivatives for the Schur complement: ``jtj (T, K, K)`` and ``gtwj (n, 3, T, K)``.
 
     ``jtj[f] = sum_t a_t <dQ_t/dw_k, dQ_t/dw_l>`` and ``gtwj = G^T A dQ/dw`` over the active
     triangles, ``Q = R(r) S(w) B`` (``dQ/dw_k = [omega_k]_x Q + R S_k B``, ``omega_k = J_l(r)
     log R_k``). Arguments as in :func:`blend_rhs`. A Schur complement is computed for a few
-    frames at a time, so the loops run over the examples (contiguous in ``E2``), not the
-    frames; ``jtj`` is summed by one matrix product per frame and :data:`TRIANGLE_BLOCK`
-    triangles (the per-frame Jacobian ``(6 ma, K)`` is never formed whole).
+    frames at a time, so the loops run over the examples, not the frames; ``jtj`` is summed by
+    one matrix product per frame and block (the per-frame Jacobian ``(6 ma, K)`` is never
+    formed whole).
     """
-    ma, T = tri.shape[0], Wt.shape[1]
-    K = E2.shape[1]
-    E3 = E2.reshape((ma, 9, K))
+    B = TRIANGLE_BLOCK
+    T, K = W.shape
+    Wt = np.ascontiguousarray(W.T)
     jtj = np.zeros((T, K, K))
     gtwj = np.zeros((n, 3, T, K))
-    Jb = np.empty((T, 6 * TRIANGLE_BLOCK, K))
+    Jb = np.empty((T, 6 * B, K))
     jk = np.empty((6, K))
-    for t0 in range(0, ma, TRIANGLE_BLOCK):
-        t1 = min(ma, t0 + TRIANGLE_BLOCK)
-        Yb = np.dot(E2[9 * t0:9 * t1], Wt).reshape((t1 - t0, 9, T))
-        for t in range(t0, t1):
-            e = E3[t]
+    e = np.empty((9, K))
+    for blk in range(E2.shape[0]):
+        Eb = E2[blk]
+        Yb = np.dot(Eb, Wt)
+        for u in range(B):
+            t = blk * B + u
+            for i in range(9):
+                for k in range(K):
+                    e[i, k] = Eb[i * B + u, k]
             sa = np.sqrt(area[t])
             for f in range(T):
-                r0, r1, r2 = Yb[t - t0, 0, f], Yb[t - t0, 1, f], Yb[t - t0, 2, f]
+                r0, r1, r2 = Yb[u, f], Yb[B + u, f], Yb[2 * B + u, f]
                 t2 = r0 * r0 + r1 * r1 + r2 * r2
                 a, b, c3 = rodrigues(t2)
                 R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
                 J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
-                y3, y4, y5 = Yb[t - t0, 3, f], Yb[t - t0, 4, f], Yb[t - t0, 5, f]
-                y6, y7, y8 = Yb[t - t0, 6, f], Yb[t - t0, 7, f], Yb[t - t0, 8, f]
+                y3, y4, y5 = Yb[3 * B + u, f], Yb[4 * B + u, f], Yb[5 * B + u, f]
+                y6, y7, y8 = Yb[6 * B + u, f], Yb[7 * B + u, f], Yb[8 * B + u, f]
                 q00 = R00 * y3 + R01 * y5 + R02 * y7
                 q01 = R00 * y4 + R01 * y6 + R02 * y8
                 q10 = R10 * y3 + R11 * y5 + R12 * y7
@@ -267,7 +393,7 @@ def schur_terms(E2, Wt, tri, coef, area, n):
                     jk[3, k] = o2 * q01 - o0 * q21 + R10 * e[4, k] + R11 * e[6, k] + R12 * e[8, k]
                     jk[4, k] = o0 * q10 - o1 * q00 + R20 * e[3, k] + R21 * e[5, k] + R22 * e[7, k]
                     jk[5, k] = o0 * q11 - o1 * q01 + R20 * e[4, k] + R21 * e[6, k] + R22 * e[8, k]
-                row = 6 * (t - t0)
+                row = 6 * u
                 for r in range(6):
                     for k in range(K):
                         Jb[f, row + r, k] = sa * jk[r, k]
@@ -277,7 +403,6 @@ def schur_terms(E2, Wt, tri, coef, area, n):
                     for c in range(3):
                         for k in range(K):
                             gtwj[v, c, f, k] += c0 * jk[2 * c, k] + c1 * jk[2 * c + 1, k]
-        rows = 6 * (t1 - t0)
         for f in range(T):
-            jtj[f] += np.dot(Jb[f, :rows].T, Jb[f, :rows])
+            jtj[f] += np.dot(Jb[f].T, Jb[f])
     return jtj, gtwj

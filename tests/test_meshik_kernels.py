@@ -46,39 +46,70 @@ def random_blend(request):
     return dict(logs=logs, S=S, B=B, Et=Et, W=W, tri=tri, g=g, area=area, M=M, n=n)
 
 
+def blocks(d):
+    """The fixture's examples and (padded) triangle arrays in the kernels' layout."""
+    pad = kern.triangle_blocks
+    return (kern.example_blocks(d["Et"]), pad(d["tri"]), pad(d["g"] * d["area"][:, None, None]), pad(d["g"]),
+            pad(d["area"]))
+
+
 def test_blend_rhs_matches_numpy_reference(random_blend):
     d = random_blend
-    W, Et, tri, g, area, M, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["M"], d["n"]
-    T, ma = len(W), len(Et)
-    coef = g * area[:, None, None]
+    W, tri, area, M, n = d["W"], d["tri"], d["area"], d["M"], d["n"]
+    coef = d["g"] * area[:, None, None]
     g0 = np.random.default_rng(12).normal(size=(n, 3))
-    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, W.shape[1]))
-    St = np.empty((ma, 12, T))
-    rhs, fwf = kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, coef, area, g0, St, True, np.empty((n, 3, T)))
+    E2, tri_b, coef_b, _, area_b = blocks(d)
+    rhs, fwf = kern.blend_rhs(E2, W, tri_b, coef_b, area_b, g0, np.empty((n, 3, len(W))))
     ref = np.einsum("v c, t -> v c t", g0, W.sum(1))
-    for t in range(ma):
+    for t in range(len(tri)):
         for l in range(3):
             ref[tri[t, l]] += np.einsum("j,fcj->cf", coef[t, :, l], M[:, t])
     assert_allclose(rhs, ref, rtol=1e-12, atol=1e-12)
     assert_allclose(fwf, np.einsum("t,ftcj,ftcj->f", area, M, M), rtol=1e-12)
-    assert_allclose(St[:, 6:].reshape(ma, 3, 2, T).transpose(3, 0, 1, 2), M, atol=1e-12)
-    # without the state, the same right-hand sides
-    rhs2, _ = kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, coef, area, g0, np.empty((1, 12, 1)), False,
-                             np.empty((n, 3, T)))
-    assert np.array_equal(rhs2, rhs)
+
+
+@pytest.mark.parametrize("T", [1, 2, 3, 16, 17, 70])
+def test_kernels_give_each_frame_the_same_result_whatever_the_frame_count(random_blend, T):
+    """Calls of any frame count (frame slots 2..64, padded frames, and more frames than the
+    largest slot count, split into several calls) agree with single frames."""
+    d = random_blend
+    n, K = d["n"], d["W"].shape[1]
+    W = np.random.default_rng(17).uniform(-0.2, 0.8, size=(T, K))
+    x = np.random.default_rng(18).normal(size=(n, 3, T))
+    E2, tri, coef, g, area = blocks(d)
+    g0 = np.random.default_rng(12).normal(size=(n, 3))
+    rhs, fwf = kern.blend_rhs(E2, W, tri, coef, area, g0, np.empty((n, 3, T)))
+    E, grad = kern.residual(E2, W, x, tri, g, area)
+    for f in sorted({0, T // 2, T - 1}):
+        rhs1, fwf1 = kern.blend_rhs(E2, W[f:f + 1], tri, coef, area, g0, np.empty((n, 3, 1)))
+        E1, grad1 = kern.residual(E2, W[f:f + 1], x[:, :, f:f + 1].copy(), tri, g, area)
+        assert_allclose(rhs[:, :, f], rhs1[:, :, 0], rtol=1e-13, atol=1e-13)
+        assert_allclose(fwf[f], fwf1[0], rtol=1e-13)
+        assert_allclose(E[f], E1[0], rtol=1e-13)
+        assert_allclose(grad[f], grad1[0], rtol=1e-12, atol=1e-13)
+
+
+def test_example_blocks_lay_out_components_by_block():
+    rng = np.random.default_rng(19)
+    ma, K, B = kern.TRIANGLE_BLOCK + 5, 3, kern.TRIANGLE_BLOCK
+    Et = rng.normal(size=(ma, K, 9))
+    E2 = kern.example_blocks(Et)
+    assert E2.shape == (2, 9 * B, K)
+    assert_allclose(E2[1, 4 * B + 2], Et[B + 2, :, 4])
+    assert np.all(E2[1].reshape(9, B, K)[:, 5:] == 0)
+    assert kern.triangle_blocks(np.ones((ma, 3), dtype=np.int64)).shape == (2 * B, 3)
+    assert [kern.frame_slots(T) for T in (1, 2, 3, 9, 64)] == [2, 2, 4, 12, 64]
+    with pytest.raises(ValueError, match="at most 64"):
+        kern.frame_slots(65)
 
 
 def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
     d = random_blend
-    W, Et, tri, g, area, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["n"]
-    T, ma, K = len(W), len(Et), W.shape[1]
-    rng = np.random.default_rng(13)
-    x = rng.normal(size=(n, 3, T))
-    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
-    St = np.empty((ma, 12, T))
-    kern.blend_rhs(E2, W.T.copy(), W.sum(1), tri, g * area[:, None, None], area, np.zeros((n, 3)), St, True,
-                   np.empty((n, 3, T)))
-    E, grad = kern.residual(St, x, tri, g, area, E2)
+    W, tri, g, area, n = d["W"], d["tri"], d["g"], d["area"], d["n"]
+    T = len(W)
+    x = np.random.default_rng(13).normal(size=(n, 3, T))
+    E2, tri_b, _, g_b, area_b = blocks(d)
+    E, grad = kern.residual(E2, W, x, tri_b, g_b, area_b)
     Dx = np.einsum("mjl,mlcf->fmcj", g, x[tri])  # (T, m, 3, 2)
     M, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
     MB, dMB = M @ d["B"], np.einsum("tmkij,mjl->tmkil", dM, d["B"])
@@ -89,16 +120,16 @@ def test_residual_energy_and_gradient_match_numpy_reference(random_blend):
 
 def test_schur_terms_match_numpy_reference(random_blend):
     d = random_blend
-    W, Et, tri, g, area, n = d["W"], d["Et"], d["tri"], d["g"], d["area"], d["n"]
-    T, ma, K = len(W), len(Et), W.shape[1]
+    W, tri, g, area, n = d["W"], d["tri"], d["g"], d["area"], d["n"]
+    T, K = W.shape
     coef = g * area[:, None, None]
-    E2 = np.ascontiguousarray(Et.transpose(0, 2, 1).reshape(-1, K))
-    jtj, gtwj = kern.schur_terms(E2, W.T.copy(), tri, coef, area, n)
+    E2, tri_b, coef_b, _, area_b = blocks(d)
+    jtj, gtwj = kern.schur_terms(E2, W, tri_b, coef_b, area_b, n)
     _, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
     dMB = np.einsum("tmkij,mjl->tmkil", dM, d["B"])  # (T, m, K, 3, 2)
     assert_allclose(jtj, np.einsum("m,tmkil,tmjil->tkj", area, dMB, dMB), rtol=1e-11, atol=1e-11)
     ref = np.zeros((n, 3, T, K))
-    for t in range(ma):
+    for t in range(len(tri)):
         for l in range(3):
             ref[tri[t, l]] += np.einsum("j,fkcj->cfk", coef[t, :, l], dMB[:, t])
     assert_allclose(gtwj, ref, rtol=1e-11, atol=1e-11)
@@ -131,7 +162,7 @@ def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anch
     W = rng.uniform(0, 0.6, size=(1, K))
     E, grad, x = mk._evaluate(system, W, base, D, fixed)
     # the energy as the quadratic form x^T L x - 2 x^T r + sum a |F|^2 (over all triangles)
-    rhs, _ = mk._rhs(W)
+    rhs = mk._rhs(W)
     M = dg.nonlinear_blend(W, mk.logs_, mk.stretch_)[0] @ mk.B[mk.active_]
     F_all = np.broadcast_to(W.sum() * mk.B, mk.B.shape).copy()
     F_all[mk.active_] = M
