@@ -31,7 +31,9 @@ ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48
 pass of :func:`lipsync.meshik_kernels.residual` (the blend again, energy and gradient from the
 per-triangle residual; the sums over the examples are matrix products per block of triangles;
 on the ICT head the two passes take about 3.2 ms a frame at 16 frames a call, 4.6 ms at 8). A
-Gauss-Newton iteration needs one evaluation. A Schur complement needs one pass of
+Gauss-Newton iteration needs one evaluation. The energy alone needs only the first pass and
+the first half of the solve (:meth:`MeshIK._energies`), so of a new frame's two candidate
+starts only the better one is evaluated in full. A Schur complement needs one pass of
 :func:`lipsync.meshik_kernels.schur_terms` and a lower-triangular solve of 3K columns (its
 projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` with
 ``sequence=True`` (default) treats the frames as a clip: each frame starts from the better of
@@ -114,6 +116,7 @@ class _System:
         Lr = L[self.free]
         self.L_fC = Lr[:, self.fixed].tocsr()
         self.L_C = L[self.fixed].tocsr()
+        self.L_CC = self.L_C[:, self.fixed].tocsr()
         self.factor = SparseCholesky(Lr[:, self.free])
 
 
@@ -514,13 +517,49 @@ class MeshIK:
 
     def _evaluate(self, system, W, base, D, fixed_ids):
         """Energy (T,), negative half-gradient psi^T A e (T, K) and the mesh x (n, 3, T) at W."""
-        n = self.n_vertices
-        rhs = self._rhs(W)
-        x = self._poisson(system, rhs, self._fixed_positions(W, D, base))
-        E, grad = kern.residual(self._E2, W, x, self._tri, self._g, self._area)
-        Es, gs = kern.static_residual(x, W.sum(axis=1), self._s_tri, self._s_g, self._s_area, self._s_B)
+        _, state = self._energies(system, W, base, D, fixed_ids)
+        return self._gradients(system, state, np.arange(len(W)), D, fixed_ids)
+
+    def _energies(self, system, W, base, D, fixed_ids):
+        """Energies (T,) at W from the first half of the Poisson solve, and the state from which
+        one call of :meth:`_gradients` finishes the frames it is asked for (in this thread's work
+        arrays: valid until its next evaluation).
+
+        With ``b`` the right-hand side and ``x_C`` the fixed vertices, the minimum over the free
+        vertices is ``E = c + x_C^T A_CC x_C - 2 x_C . b_C - |y|^2`` with ``y = L^-1 P (b_f -
+        A_fC x_C)`` and ``c = sum_t a_t |M_t B_t|^2``: the losing one of two candidate starts
+        costs no second half-solve and no residual pass. (``c`` and ``|y|^2`` nearly cancel
+        near a good fit, so this energy is good to about 1e-11 relative: enough to choose
+        between starts, not for the line search, which takes the residual's energy.)
+        """
+        n, T, nc = self.n_vertices, len(W), len(fixed_ids)
+        rhs, fwf = kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,
+                                  self._buffer("rhs", (n, 3, T)))
+        xC = self._fixed_positions(W, D, base)
+        xCf = xC.reshape(nc, 3 * T)
+        rb = min(3 * T, COLUMN_BLOCK)
+        y, sq = system.factor.lower_rows(rhs.reshape(n, 3 * T), system.free, minus=system.L_fC @ xCf,
+                                         out=self._buffer("lower", (-(-3 * T // rb) * len(system.free) * rb,)))
+        fixed_term = ((system.L_CC @ xCf - 2.0 * rhs[fixed_ids].reshape(nc, 3 * T)) * xCf).sum(axis=0)
+        s = W.sum(axis=1)
+        E = fwf + self._c_static * s * s + (fixed_term - sq).reshape(3, T).sum(axis=0)
+        return E, (W, rhs, xC, y)
+
+    def _gradients(self, system, state, frames, D, fixed_ids):
+        """Energy (t,), negative half-gradient psi^T A e (t, K) and mesh x (n, 3, t) of the
+        ``frames`` (t,) of an :meth:`_energies` state: the second half of their solves and the
+        residual pass."""
+        W, rhs, xC, y = state
+        n, T, t = self.n_vertices, len(W), len(frames)
+        columns = (np.arange(3)[:, None] * T + np.asarray(frames)[None, :]).reshape(-1)
+        x = np.empty((n, 3, t))
+        system.factor.upper_rows(y, 3 * T, columns, system.free, x.reshape(n, 3 * t))
+        x[system.fixed] = xC[:, :, frames]
+        Wt = np.ascontiguousarray(W[frames])
+        E, grad = kern.residual(self._E2, Wt, x, self._tri, self._g, self._area)
+        Es, gs = kern.static_residual(x, Wt.sum(axis=1), self._s_tri, self._s_g, self._s_area, self._s_B)
         # the fixed vertices move with w (anchors follow the linear blend): their residual force
-        gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids]
+        gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids][:, :, frames]
         return E + Es, grad + gs[:, None] - np.einsum("kac,act->tk", D, gtwe_C), x
 
     def _hessian(self, system, W, D, LfCD, DLD, fixed_ids):
@@ -625,22 +664,27 @@ class MeshIK:
             carried = starts[has_prev[starts]]
             moved = W0[frame[carried]] + offset[carried]
             Wn = np.concatenate([W0[f_s], moved, W[trials] + alpha[trials, None] * step[trials]])
-            En, Gn, xn = self._evaluate(system, Wn, base[np.concatenate([f_s, frame[carried], frame[trials]])],
-                                        D, fixed_ids)
+            Ef, state = self._energies(system, Wn, base[np.concatenate([f_s, frame[carried], frame[trials]])],
+                                       D, fixed_ids)
             ns, nc = len(starts), len(carried)
             pick = np.arange(ns)
             if nc:
                 at_c = np.searchsorted(starts, carried)
-                better = En[ns:ns + nc] < En[at_c]
+                better = Ef[ns:ns + nc] < Ef[at_c]
                 pick[at_c[better]] = ns + np.nonzero(better)[0]
-            W[starts], E[starts], G[starts] = Wn[pick], En[pick], Gn[pick]
-            for l, j in zip(starts, pick):
+            # only the chosen starts and the trials go on to gradients: in the results, the
+            # starts and then the trials
+            sel = np.concatenate([pick, ns + nc + np.arange(len(trials))])
+            Wn = Wn[sel]
+            En, Gn, xn = self._gradients(system, state, sel, D, fixed_ids)
+            W[starts], E[starts], G[starts] = Wn[:ns], En[:ns], Gn[:ns]
+            for l, j in zip(starts, range(ns)):
                 X[l] = (xn, j)
             H[carried] = H_prev[carried]
             stale[starts] = ~has_prev[starts]
             iters[starts], have_pair[starts], phase[starts] = 0, False, STEP
             # trial steps: halve where the energy would rise, else take them
-            k = ns + nc + np.arange(len(trials))
+            k = ns + np.arange(len(trials))
             worse = En[k] > E[trials] * (1 + 1e-12)
             retry = worse & (halvings[trials] < 11)
             alpha[trials[retry]] *= 0.5

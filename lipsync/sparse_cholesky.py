@@ -114,8 +114,9 @@ COLUMN_BLOCK = 48
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb):
-    """``work = src[rows] - minus[minus_rows]`` (columns ``c0:c0+rb``), then ``L y = work`` in place."""
+def _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb, sq):
+    """``work = src[rows] - minus[minus_rows]`` (columns ``c0:c0+rb``), then ``L y = work`` in place;
+    ``sq[c0 + c] = |y_c|^2`` unless ``sq`` is empty."""
     n = len(Lp) - 1
     for j in range(n):
         s = rows[j]
@@ -126,10 +127,17 @@ def _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb):
             s = minus_rows[j]
             for c in range(rb):
                 work[j, c] -= minus[s, c0 + c]
+    norms = sq.shape[0] > 0
+    if norms:
+        for c in range(rb):
+            sq[c0 + c] = 0.0
     for j in range(n):
         dj = dinv[j]
         for c in range(rb):
             work[j, c] *= dj
+        if norms:
+            for c in range(rb):
+                sq[c0 + c] += work[j, c] * work[j, c]
         for p in range(Lp[j] + 1, Lp[j + 1]):
             i = Li[p]
             v = Lx[p]
@@ -149,7 +157,7 @@ def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
     r = src.shape[1]
     for c0 in range(0, r, COLUMN_BLOCK):
         rb = min(COLUMN_BLOCK, r - c0)
-        _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb)
+        _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb, np.empty(0))
         acc = np.empty(rb)
         for j in range(n - 1, -1, -1):
             for c in range(rb):
@@ -174,10 +182,51 @@ def _solve_lower(Lp, Li, Lx, dinv, src, rows, out, work):
     none = np.zeros((0, r))
     for c0 in range(0, r, COLUMN_BLOCK):
         rb = min(COLUMN_BLOCK, r - c0)
-        _gather_lower(Lp, Li, Lx, dinv, src, rows, none, rows, work, c0, rb)
+        _gather_lower(Lp, Li, Lx, dinv, src, rows, none, rows, work, c0, rb, np.empty(0))
         for j in range(n):
             for c in range(rb):
                 out[j, c0 + c] = work[j, c]
+
+
+@njit(cache=True, nogil=True)
+def _lower_blocks(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, yb, sq):
+    """``yb[b] = L^-1 (src[rows] - minus[minus_rows])`` by blocks of columns, ``sq`` the columns'
+    squared norms."""
+    r = src.shape[1]
+    rb = yb.shape[2]
+    for b in range(yb.shape[0]):
+        c0 = b * rb
+        _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, yb[b], c0, min(rb, r - c0), sq)
+
+
+@njit(cache=True, nogil=True)
+def _upper_blocks(Lp, Li, Lx, dinv, yb, r, cols, rows, out):
+    """``L^T z = y`` in place in the blocks ``yb`` (of ``r`` columns in all) that hold one of
+    ``cols``; ``out[rows, i] = z[cols[i]]``."""
+    n = len(Lp) - 1
+    rb = yb.shape[2]
+    for b in range(yb.shape[0]):
+        w = min(rb, r - b * rb)
+        src = np.nonzero((cols >= b * rb) & (cols < b * rb + w))[0]
+        if len(src) == 0:
+            continue
+        off = cols[src] - b * rb
+        work = yb[b]
+        acc = np.empty(w)
+        for j in range(n - 1, -1, -1):
+            for c in range(w):
+                acc[c] = work[j, c]
+            for p in range(Lp[j] + 1, Lp[j + 1]):
+                i = Li[p]
+                v = Lx[p]
+                for c in range(w):
+                    acc[c] -= v * work[i, c]
+            dj = dinv[j]
+            for c in range(w):
+                work[j, c] = acc[c] * dj
+            o = rows[j]
+            for q in range(len(src)):
+                out[o, src[q]] = work[j, off[q]]
 
 
 def nested_dissection(A):
@@ -284,3 +333,59 @@ class SparseCholesky:
         rb = min(r, COLUMN_BLOCK)
         w = np.empty((self.n, rb)) if work is None else work[:self.n * rb].reshape(self.n, rb)
         _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, w)
+
+    def lower_rows(self, src, rows, minus=None, out=None):
+        """The first half of :meth:`solve_rows`: ``y = L^{-1} P (src[rows] - minus)``.
+
+        ``y`` holds, for every right-hand side, what the second half
+        (:meth:`upper_rows`) needs, and its squared norm is ``b^T A^{-1} b`` (``b`` the
+        right-hand side), which is what an energy ``min_x x^T A x - 2 b^T x`` needs: so a caller
+        can evaluate energies at half the cost of solves and finish the solves it keeps.
+
+        Parameters
+        ----------
+        src : (N, r) float, C-contiguous
+        rows : (n,) int
+            Row of ``src`` of each unknown.
+        minus : (n, r) float, C-contiguous, optional
+            Subtracted from the right-hand sides (rows in unknown order).
+        out : (ceil(r / COLUMN_BLOCK), n, min(r, COLUMN_BLOCK)) float, optional
+            Receives ``y``, by blocks of columns.
+
+        Returns
+        -------
+        y : (ceil(r / COLUMN_BLOCK), n, min(r, COLUMN_BLOCK)) float
+            Column ``c`` of ``y`` is ``y[c // rb, :, c % rb]`` (rows in pivot order).
+        sq : (r,) float
+            ``|y_c|^2`` per column.
+        """
+        r = src.shape[1]
+        rb = min(r, COLUMN_BLOCK)
+        shape = (-(-r // rb), self.n, rb)
+        y = np.empty(shape) if out is None else out.reshape(shape)
+        picked = np.asarray(rows, dtype=np.int64)[self.perm_]
+        m = np.zeros((0, r)) if minus is None else minus
+        sq = np.empty(r)
+        _lower_blocks(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, y, sq)
+        return y, sq
+
+    def upper_rows(self, y, r, columns, rows, out):
+        """The second half of :meth:`solve_rows` for some columns of :meth:`lower_rows`'s ``y``:
+        ``out[rows, i]`` = the solution of right-hand side ``columns[i]``.
+
+        The blocks of ``y`` that hold one of ``columns`` are solved whole, in place (a column
+        more in a pass costs little against another pass), so ``y`` is spent.
+
+        Parameters
+        ----------
+        y : (nb, n, rb) float
+            From :meth:`lower_rows` of ``r`` right-hand sides.
+        r : int
+        columns : (r',) int
+        rows : (n,) int
+            Row of ``out`` of each unknown.
+        out : (N, r') float, C-contiguous
+        """
+        columns = np.asarray(columns, dtype=np.int64)
+        picked = np.asarray(rows, dtype=np.int64)[self.perm_]
+        _upper_blocks(self._Lp, self._Li, self._Lx, self._dinv, y, r, columns, picked, out)

@@ -180,6 +180,30 @@ def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anch
     assert_allclose(-2 * grad[0], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
 
 
+def test_energy_from_the_half_solve_matches_the_residual_energy(moving_anchor):
+    mk = moving_anchor
+    K = mk.n_examples
+    rng = np.random.default_rng(21)
+    controls = np.array([5, 17, 33])
+    anchors = np.setdiff1d(mk.anchors_, controls)
+    fixed = np.concatenate([anchors, controls])
+    system = mk._system(fixed)
+    D = np.zeros((K, len(fixed), 3))
+    D[:, :len(anchors)] = mk._anchor_delta(anchors)
+    T = 5
+    base = np.concatenate([mk.rest_V[anchors][None].repeat(T, 0), rng.normal(size=(T, len(controls), 3))], axis=1)
+    W = rng.uniform(0, 0.6, size=(T, K))
+    E, grad, x = mk._evaluate(system, W, base, D, fixed)
+    E_half, state = mk._energies(system, W, base, D, fixed)
+    assert_allclose(E_half, E, rtol=1e-10)
+    # finishing some frames of the state gives those frames of the full evaluation
+    frames = np.array([4, 1])
+    E_some, grad_some, x_some = mk._gradients(system, state, frames, D, fixed)
+    assert_allclose(E_some, E[frames], rtol=1e-12)
+    assert_allclose(grad_some, grad[frames], rtol=1e-10, atol=1e-14)
+    assert_allclose(x_some, x[:, :, frames], rtol=1e-12, atol=1e-14)
+
+
 
 def test_default_tolerance_lands_within_tolerance_of_tight_solution(moving_anchor):
     mk = moving_anchor

@@ -62,6 +62,26 @@ def test_lower_solve_gives_the_gram_matrix_of_the_solutions(r):
     assert_allclose(ch.L_ @ y, b[ch.perm_], atol=1e-12)
 
 
+@pytest.mark.parametrize("r", [7, 100])  # 100: three blocks of columns
+def test_halves_solve_the_chosen_columns(r):
+    A = grid_laplacian()
+    n = A.shape[0]
+    rng = np.random.default_rng(r)
+    rows = rng.permutation(n + 20)[:n]
+    src = rng.normal(size=(n + 20, r))
+    minus = rng.normal(size=(n, r))
+    ch = SparseCholesky(A)
+    y, sq = ch.lower_rows(src, rows, minus=minus)
+    b = src[rows] - minus
+    x = ch.solve(b)
+    assert_allclose(sq, np.einsum("ic,ic->c", b, x), rtol=1e-10)
+    columns = np.array([r - 1, 0, r // 2])
+    out = np.full((n + 20, 3), 7.0)
+    ch.upper_rows(y, r, columns, rows, out)
+    assert_allclose(out[rows], x[:, columns], rtol=1e-10, atol=1e-12)
+    assert np.all(out[np.setdiff1d(np.arange(n + 20), rows)] == 7.0)
+
+
 def test_solve_of_a_vector_keeps_its_shape():
     A = grid_laplacian()
     b = np.random.default_rng(1).normal(size=A.shape[0])

@@ -16,10 +16,11 @@ reused and BFGS-updated Schur complement), the reference path (``sequence=False,
 secant=False``: every frame on its own, the older implementation's path) and a tight
 reference (reference path with ``tol=1e-9``) on the first ``--reference-frames`` frames; the
 weight and mesh differences to the tight reference say how well each converged.
-``meshik_per_frame_counts`` (all frames; the reference path's: its frames): Poisson
-right-hand-side columns, Schur complements and frame evaluations (energy + gradient + mesh at
-one ``w``) per frame; an evaluation costs two passes over the active triangles and a 3-column
-solve.
+``meshik_per_frame_counts`` (all frames; the reference path's: its frames) per frame: Poisson
+right-hand-side columns (of the half-solves that give energies), Schur complements, energy
+evaluations (a pass over the active triangles and the first half of a 3-column solve) and
+gradient evaluations (for the evaluated points that are kept: the second half of the solve, the
+mesh, and a second pass over the active triangles).
 """
 
 import argparse
@@ -94,31 +95,36 @@ def _profile(fn, top=10):
 
 
 def _solver_counts(fn):
-    """Run fn counting Poisson right-hand-side columns, Schur complements and frame evaluations."""
+    """Run fn counting Poisson right-hand-side columns, Schur complements and evaluations."""
     from lipsync import meshik
     from lipsync.sparse_cholesky import SparseCholesky
 
-    counts = {"solver_columns": 0, "schur_complements": 0, "evaluations": 0}
-    solve, hessian, evaluate = SparseCholesky.solve_rows, meshik.MeshIK._hessian, meshik.MeshIK._evaluate
+    counts = {"solver_columns": 0, "schur_complements": 0, "evaluations": 0, "gradient_evaluations": 0}
+    originals = SparseCholesky.lower_rows, meshik.MeshIK._hessian, meshik.MeshIK._energies, meshik.MeshIK._gradients
+    lower, hessian, energies, gradients = originals
 
-    def counting_solve(self, src, *args, **kw):
+    def counting_lower(self, src, *args, **kw):
         counts["solver_columns"] += src.shape[1]
-        return solve(self, src, *args, **kw)
+        return lower(self, src, *args, **kw)
 
     def counting_hessian(self, system, W, *args):
         counts["schur_complements"] += len(W)
         return hessian(self, system, W, *args)
 
-    def counting_evaluate(self, system, W, *args):
+    def counting_energies(self, system, W, *args):
         counts["evaluations"] += len(W)
-        return evaluate(self, system, W, *args)
+        return energies(self, system, W, *args)
 
-    SparseCholesky.solve_rows, meshik.MeshIK._hessian = counting_solve, counting_hessian
-    meshik.MeshIK._evaluate = counting_evaluate
+    def counting_gradients(self, system, state, frames, *args):
+        counts["gradient_evaluations"] += len(frames)
+        return gradients(self, system, state, frames, *args)
+
+    SparseCholesky.lower_rows, meshik.MeshIK._hessian = counting_lower, counting_hessian
+    meshik.MeshIK._energies, meshik.MeshIK._gradients = counting_energies, counting_gradients
     try:
         fn()
     finally:
-        SparseCholesky.solve_rows, meshik.MeshIK._hessian, meshik.MeshIK._evaluate = solve, hessian, evaluate
+        SparseCholesky.lower_rows, meshik.MeshIK._hessian, meshik.MeshIK._energies, meshik.MeshIK._gradients = originals
     return counts
 
 
