@@ -405,12 +405,14 @@ class MeshIK:
             with the exact gradient; 0: only at the start and after shortened steps).
             Default: 10 with ``sequence=True`` (the BFGS-updated model rarely needs it), else 5.
         chunk : int
-            Lanes of frames evaluated together (memory ~ chunk * (n + 6 m) * K * 16 bytes):
-            a lane solves its frames one after another and starts its next frame as soon as
-            one is done, so the batches stay full. With ``sequence=True`` the lanes are
-            ``chunk`` contiguous segments; else a thread's frames dealt out over ``chunk``
-            lanes. On the ICT head 16 gave 1.1-1.15x the frames a second of 8 (one or two
-            threads), 24 no more than 16.
+            Lanes of frames a thread evaluates together (memory ~ chunk * (n + 6 m) * K * 16
+            bytes a thread): a lane solves its frames one after another and starts its next
+            frame as soon as one is done, so the batches stay full. With ``sequence=True`` the
+            lanes are ``chunk * threads`` contiguous segments; else a thread's frames dealt out
+            over ``chunk`` lanes. On the ICT head 16 gave 1.1-1.15x the frames a second of 8
+            (one or two threads), 24 no more than 16; with two threads, 16 lanes each took
+            about 8 % less CPU a frame than 8 (shorter segments, more iterations: 4.41 a frame
+            against 4.23, but fuller batches).
         return_points : bool
             Also return the meshes.
         raise_on_failure : bool
@@ -486,10 +488,10 @@ class MeshIK:
         err = np.zeros(T)
         threads = max(1, int(threads))
         if sequence:
-            # the frames in chunk contiguous segments; a lane solves one segment in order,
+            # the frames in contiguous segments, chunk a thread; a lane solves one segment in order,
             # carrying each frame's solution and Schur complement to the next; the threads
             # share the segments out
-            nseg = max(1, min(chunk, T))
+            nseg = max(1, min(chunk * threads, T))
             bounds = np.linspace(0, T, nseg + 1).astype(np.int64)
             segments = [np.arange(bounds[i], bounds[i + 1]) for i in range(nseg)]
             work = [[segments[i] for i in group] for group in np.array_split(np.arange(nseg), min(threads, nseg))]

@@ -265,9 +265,12 @@ def test_solve_threads_follow_the_same_path(rotated_grid, sequence):
     w = smooth_weights(13, 4, seed=8)
     truth = mk.blend(w)
     controls = np.array([3, 17, 30, 44, 58])
-    one = mk.solve(controls, truth[:, controls], chunk=4, sequence=sequence)
-    for threads in (2, 3, 8):
-        many = mk.solve(controls, truth[:, controls], chunk=4, sequence=sequence, threads=threads)
+    # sequence=True: the frames are cut into chunk * threads segments, however the threads
+    # share them out
+    one = mk.solve(controls, truth[:, controls], chunk=6, sequence=sequence, threads=1)
+    for threads, chunk in ((2, 3), (3, 2), (6, 1)):
+        many = mk.solve(controls, truth[:, controls], chunk=chunk if sequence else 4, sequence=sequence,
+                        threads=threads)
         assert np.array_equal(many.iterations, one.iterations)
         assert_allclose(many.weights, one.weights, rtol=0, atol=1e-12)
         assert_allclose(many.points, one.points, rtol=0, atol=1e-12)

@@ -186,7 +186,7 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "meshik_first_call_s (factorisation + 1 frame)": t_factor,
         "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
         "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
-        "meshik_settings": "defaults: tol=1e-4, chunk=16, sequence=True, secant=True, refresh=10, threads=2",
+        "meshik_settings": "defaults: tol=1e-4, chunk=16 (lanes a thread), sequence=True, secant=True, refresh=10, threads=2",
         "meshik_1_thread": {"ms_per_frame": 1e3 * t_solve_1 / solve_frames, "fps": solve_frames / t_solve_1,
                             "max_weight_difference_to_2_threads": float(np.abs(res_1.weights - res.weights).max())},
         "meshik_per_frame_counts": counts_fast,
