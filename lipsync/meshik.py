@@ -254,6 +254,7 @@ class MeshIK:
         # blocks; the per-triangle arrays zero-padded to whole blocks
         Et = np.concatenate([logs, P.reshape(len(X), len(active), 6)], axis=2)  # (K, ma, 9)
         self._E2 = kern.example_blocks(Et.transpose(1, 0, 2))
+        self._E2_columns = None  # the Schur complements' layout, made on first use
         self._tri = kern.triangle_blocks(F[active])
         self._coef = kern.triangle_blocks(g[active] * w[active, None, None])
         self._g = kern.triangle_blocks(g[active])
@@ -477,7 +478,10 @@ class MeshIK:
         D[:, :len(anchors)] = self._anchor_delta(anchors)
         base = np.concatenate([self.rest_V[anchors][None].repeat(T, 0), Yt], axis=1)
         DCf = D.transpose(1, 2, 0).reshape(len(fixed_ids), 3 * K)
-        LfCD = (system.L_fC @ DCf).reshape(len(system.free), 3, K)
+        # every frame's Schur right-hand sides start from the static triangles' part, less the
+        # fixed vertices' pull on the free ones (their rows only)
+        schur_init = np.repeat(self._g0[:, :, None], K, axis=2)
+        schur_init[system.free] -= (system.L_fC @ DCf).reshape(len(system.free), 3, K)
         LCC = self.L[fixed_ids][:, fixed_ids]
         DLD = np.einsum("ack,acl->kl", DCf.reshape(-1, 3, K), (LCC @ DCf).reshape(-1, 3, K))
 
@@ -508,7 +512,7 @@ class MeshIK:
         W0 = W.copy()
 
         def run(lanes):
-            self._gauss_newton(system, lanes, sequence, W0, base, D, LfCD, DLD, fixed_ids, tol, max_iter,
+            self._gauss_newton(system, lanes, sequence, W0, base, D, schur_init, DLD, fixed_ids, tol, max_iter,
                                refresh, secant, finish)
 
         _run_shared(run, work)
@@ -564,29 +568,25 @@ class MeshIK:
         gtwe_C = (system.L_C @ x.reshape(n, -1)).reshape(len(fixed_ids), 3, -1) - rhs[fixed_ids][:, :, frames]
         return E + Es, grad + gs[:, None] - np.einsum("kac,act->tk", D, gtwe_C), x
 
-    def _hessian(self, system, W, D, LfCD, DLD, fixed_ids):
+    def _hessian(self, system, W, D, schur_init, DLD, fixed_ids):
         """Gauss-Newton K x K Schur complement psi^T A (I - P) psi for frames (t, K, K)."""
-        K = self.n_examples
-        free = system.free
-        nt = len(W)
-        jtwj, gtwj = kern.schur_terms(self._E2, np.ascontiguousarray(W), self._tri, self._coef, self._area,
-                                      self.n_vertices)
-        gtwj += self._g0[:, :, None, None]  # (n, 3, t, K)
+        n, K, nt = self.n_vertices, self.n_examples, len(W)
+        if self._E2_columns is None:
+            self._E2_columns = kern.example_columns(self._E2)
+        jtwj, gtwj = kern.schur_terms(self._E2_columns, np.ascontiguousarray(W), self._tri, self._coef,
+                                      self._area, schur_init)  # gtwj (n, t, 3, K)
         Dflat = D.transpose(1, 2, 0).reshape(-1, K)  # (|C|*3, K)
-        gC = gtwj[fixed_ids].transpose(2, 0, 1, 3).reshape(nt, -1, K)  # (t, |C|*3, K)
+        gC = gtwj[fixed_ids].transpose(1, 0, 2, 3).reshape(nt, -1, K)  # (t, |C|*3, K)
         cross = np.matmul(Dflat.T[None], gC)
         H = jtwj + self._c_static - cross - cross.transpose(0, 2, 1) + DLD
-        gf = gtwj[free]
-        del gtwj
-        gf -= LfCD[:, :, None, :]
-        # gf^T A_ff^-1 gf = Y^T Y with Y = L^-1 P gf: half a solve
-        Y = system.factor.solve_lower(gf.reshape(len(free), 3 * nt * K)).reshape(-1, nt, K)
-        Y = np.ascontiguousarray(Y.transpose(1, 0, 2))  # (t, nf*3, K)
+        # gf^T A_ff^-1 gf = Y^T Y with Y = L^-1 P gf: half a solve, a frame's columns a block
+        Y, _ = system.factor.lower_rows(gtwj.reshape(n, nt * 3 * K), system.free, block=3 * K)
+        Y = Y.reshape(nt, -1, K)
         H -= np.matmul(Y.transpose(0, 2, 1), Y)
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return H + 1e-10 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(K)
 
-    def _gauss_newton(self, system, lanes, carry, W0, base, D, LfCD, DLD, fixed_ids, tol, max_iter,
+    def _gauss_newton(self, system, lanes, carry, W0, base, D, schur_init, DLD, fixed_ids, tol, max_iter,
                       refresh, secant, finish):
         """Gauss-Newton for the frames of ``lanes`` (lists of frame ids), calling
         ``finish(frame, w, x (n, 3), iterations, converged, energy)`` for each.
@@ -642,7 +642,7 @@ class MeshIK:
                     stale[at[(iters[at] > 0) & (iters[at] % refresh == 0)]] = True
                 redo = at[stale[at]]
                 if len(redo):
-                    H[redo] = self._hessian(system, W[redo], D, LfCD, DLD, fixed_ids)
+                    H[redo] = self._hessian(system, W[redo], D, schur_init, DLD, fixed_ids)
                     stale[redo] = False
                 if secant:
                     upd = at[have_pair[at]]

@@ -340,69 +340,111 @@ def static_residual(x, s, tri, g, area, B):
     return energy, grad
 
 
-@njit(cache=True, nogil=True)
-def schur_terms(E2, W, tri, coef, area, n):
-    """The blend's derivatives for the Schur complement: ``jtj (T, K, K)`` and ``gtwj (n, 3, T, K)``.
+def example_columns(E2):
+    """The examples in :func:`schur_terms`' layout ``(nb, 9, K, B)``: per block, component and
+    example, the block's triangles contiguous (:func:`example_blocks` has them per component
+    and triangle, the examples contiguous)."""
+    nb, _, K = E2.shape
+    return np.ascontiguousarray(E2.reshape(nb, 9, TRIANGLE_BLOCK, K).transpose(0, 1, 3, 2))
 
-    ``jtj[f] = sum_t a_t <dQ_t/dw_k, dQ_t/dw_l>`` and ``gtwj = G^T A dQ/dw`` over the active
-    triangles, ``Q = R(r) S(w) B`` (``dQ/dw_k = [omega_k]_x Q + R S_k B``, ``omega_k = J_l(r)
-    log R_k``). Arguments as in :func:`blend_rhs`. A Schur complement is computed for a few
-    frames at a time, so the loops run over the examples, not the frames; ``jtj`` is summed by
-    one matrix product per frame and block (the per-frame Jacobian ``(6 ma, K)`` is never
-    formed whole).
+
+@njit(cache=True, nogil=True)
+def schur_terms(Et, W, tri, coef, area, init):
+    """The blend's derivatives for the Schur complement: ``jtj (T, K, K)`` and ``gtwj (n, T, 3, K)``.
+
+    ``jtj[f] = sum_t a_t <dQ_t/dw_k, dQ_t/dw_l>`` and ``gtwj[:, f] = init + G^T A dQ/dw`` over
+    the active triangles, ``Q = R(r) S(w) B`` (``dQ/dw_k = [omega_k]_x Q + R S_k B``, ``omega_k =
+    J_l(r) log R_k``); ``init (n, 3, K)`` holds what every frame shares (the static triangles'
+    part, and the caller's terms), so the caller makes no pass of its own over ``gtwj``, whose
+    rows are the solver's right-hand sides, a frame's columns together. ``Et`` from
+    :func:`example_columns`; the other arguments as in :func:`blend_rhs`.
+
+    A Schur complement is computed for a few frames at a time, so the work rows run over a
+    block's triangles, one frame at a time: the blend, the rotation and its Jacobian, then
+    per example the derivative's 6 rows. Those are transposed into the block's Jacobian
+    ``(6 B, K)`` (rows per triangle, scaled by the root of its area), which one matrix
+    product adds to ``jtj`` and whose rows are added to ``gtwj`` at the triangle's vertices.
     """
     B = TRIANGLE_BLOCK
     T, K = W.shape
-    Wt = np.ascontiguousarray(W.T)
+    n = init.shape[0]
     jtj = np.zeros((T, K, K))
-    gtwj = np.zeros((n, 3, T, K))
-    Jb = np.empty((T, 6 * B, K))
-    jk = np.empty((6, K))
-    e = np.empty((9, K))
-    for blk in range(E2.shape[0]):
-        Eb = E2[blk]
-        Yb = np.dot(Eb, Wt)
+    gtwj = np.empty((n, T, 3, K))
+    for v in range(n):
+        for f in range(T):
+            gtwj[v, f] = init[v]
+    y = np.empty((9, B))
+    m = np.empty((27, B))  # the Rodrigues coefficients (3), R (9), J_l (9), R S(w) B (6)
+    jk = np.empty((K, 6, B))
+    Jb = np.empty((6 * B, K))
+    sa = np.empty(B)
+    for blk in range(Et.shape[0]):
+        Eb = Et[blk]
         for u in range(B):
-            t = blk * B + u
+            sa[u] = np.sqrt(area[blk * B + u])
+        for f in range(T):
             for i in range(9):
+                for u in range(B):
+                    y[i, u] = 0.0
                 for k in range(K):
-                    e[i, k] = Eb[i * B + u, k]
-            sa = np.sqrt(area[t])
-            for f in range(T):
-                r0, r1, r2 = Yb[u, f], Yb[B + u, f], Yb[2 * B + u, f]
+                    wk = W[f, k]
+                    for u in range(B):
+                        y[i, u] += wk * Eb[i, k, u]
+            for u in range(B):
+                a, b, c3 = _series(y[0, u] * y[0, u] + y[1, u] * y[1, u] + y[2, u] * y[2, u])
+                m[0, u] = a
+                m[1, u] = b
+                m[2, u] = c3
+            for u in range(B):
+                t2 = y[0, u] * y[0, u] + y[1, u] * y[1, u] + y[2, u] * y[2, u]
+                if t2 >= SERIES_T2:
+                    m[0, u], m[1, u], m[2, u] = rodrigues(t2)
+            for u in range(B):
+                r0, r1, r2 = y[0, u], y[1, u], y[2, u]
                 t2 = r0 * r0 + r1 * r1 + r2 * r2
-                a, b, c3 = rodrigues(t2)
-                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(a, b, r0, r1, r2, t2)
-                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(b, c3, r0, r1, r2, t2)
-                y3, y4, y5 = Yb[3 * B + u, f], Yb[4 * B + u, f], Yb[5 * B + u, f]
-                y6, y7, y8 = Yb[6 * B + u, f], Yb[7 * B + u, f], Yb[8 * B + u, f]
-                q00 = R00 * y3 + R01 * y5 + R02 * y7
-                q01 = R00 * y4 + R01 * y6 + R02 * y8
-                q10 = R10 * y3 + R11 * y5 + R12 * y7
-                q11 = R10 * y4 + R11 * y6 + R12 * y8
-                q20 = R20 * y3 + R21 * y5 + R22 * y7
-                q21 = R20 * y4 + R21 * y6 + R22 * y8
-                for k in range(K):
-                    o0 = J00 * e[0, k] + J01 * e[1, k] + J02 * e[2, k]
-                    o1 = J10 * e[0, k] + J11 * e[1, k] + J12 * e[2, k]
-                    o2 = J20 * e[0, k] + J21 * e[1, k] + J22 * e[2, k]
+                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(m[0, u], m[1, u], r0, r1, r2, t2)
+                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(m[1, u], m[2, u], r0, r1, r2, t2)
+                m[3, u], m[4, u], m[5, u], m[6, u], m[7, u] = R00, R01, R02, R10, R11
+                m[8, u], m[9, u], m[10, u], m[11, u] = R12, R20, R21, R22
+                m[12, u], m[13, u], m[14, u], m[15, u], m[16, u] = J00, J01, J02, J10, J11
+                m[17, u], m[18, u], m[19, u], m[20, u] = J12, J20, J21, J22
+                y3, y4, y5, y6, y7, y8 = y[3, u], y[4, u], y[5, u], y[6, u], y[7, u], y[8, u]
+                m[21, u] = R00 * y3 + R01 * y5 + R02 * y7
+                m[22, u] = R00 * y4 + R01 * y6 + R02 * y8
+                m[23, u] = R10 * y3 + R11 * y5 + R12 * y7
+                m[24, u] = R10 * y4 + R11 * y6 + R12 * y8
+                m[25, u] = R20 * y3 + R21 * y5 + R22 * y7
+                m[26, u] = R20 * y4 + R21 * y6 + R22 * y8
+            for k in range(K):
+                for u in range(B):
+                    R00, R01, R02, R10, R11 = m[3, u], m[4, u], m[5, u], m[6, u], m[7, u]
+                    R12, R20, R21, R22 = m[8, u], m[9, u], m[10, u], m[11, u]
+                    q00, q01, q10, q11, q20, q21 = m[21, u], m[22, u], m[23, u], m[24, u], m[25, u], m[26, u]
+                    e0, e1, e2, e3, e4 = Eb[0, k, u], Eb[1, k, u], Eb[2, k, u], Eb[3, k, u], Eb[4, k, u]
+                    e5, e6, e7, e8 = Eb[5, k, u], Eb[6, k, u], Eb[7, k, u], Eb[8, k, u]
+                    o0 = m[12, u] * e0 + m[13, u] * e1 + m[14, u] * e2
+                    o1 = m[15, u] * e0 + m[16, u] * e1 + m[17, u] * e2
+                    o2 = m[18, u] * e0 + m[19, u] * e1 + m[20, u] * e2
                     # rows (c, j) of [omega_k]_x Q + R (S_k B)
-                    jk[0, k] = o1 * q20 - o2 * q10 + R00 * e[3, k] + R01 * e[5, k] + R02 * e[7, k]
-                    jk[1, k] = o1 * q21 - o2 * q11 + R00 * e[4, k] + R01 * e[6, k] + R02 * e[8, k]
-                    jk[2, k] = o2 * q00 - o0 * q20 + R10 * e[3, k] + R11 * e[5, k] + R12 * e[7, k]
-                    jk[3, k] = o2 * q01 - o0 * q21 + R10 * e[4, k] + R11 * e[6, k] + R12 * e[8, k]
-                    jk[4, k] = o0 * q10 - o1 * q00 + R20 * e[3, k] + R21 * e[5, k] + R22 * e[7, k]
-                    jk[5, k] = o0 * q11 - o1 * q01 + R20 * e[4, k] + R21 * e[6, k] + R22 * e[8, k]
-                row = 6 * u
+                    jk[k, 0, u] = o1 * q20 - o2 * q10 + R00 * e3 + R01 * e5 + R02 * e7
+                    jk[k, 1, u] = o1 * q21 - o2 * q11 + R00 * e4 + R01 * e6 + R02 * e8
+                    jk[k, 2, u] = o2 * q00 - o0 * q20 + R10 * e3 + R11 * e5 + R12 * e7
+                    jk[k, 3, u] = o2 * q01 - o0 * q21 + R10 * e4 + R11 * e6 + R12 * e8
+                    jk[k, 4, u] = o0 * q10 - o1 * q00 + R20 * e3 + R21 * e5 + R22 * e7
+                    jk[k, 5, u] = o0 * q11 - o1 * q01 + R20 * e4 + R21 * e6 + R22 * e8
+            for u in range(B):
                 for r in range(6):
                     for k in range(K):
-                        Jb[f, row + r, k] = sa * jk[r, k]
+                        Jb[6 * u + r, k] = sa[u] * jk[k, r, u]
+            jtj[f] += np.dot(Jb.T, Jb)
+            for u in range(B):
+                if sa[u] == 0.0:  # a padded triangle
+                    continue
+                t = blk * B + u
                 for l in range(3):
                     v = tri[t, l]
-                    c0, c1 = coef[t, 0, l], coef[t, 1, l]
+                    c0, c1 = coef[t, 0, l] / sa[u], coef[t, 1, l] / sa[u]
                     for c in range(3):
                         for k in range(K):
-                            gtwj[v, c, f, k] += c0 * jk[2 * c, k] + c1 * jk[2 * c + 1, k]
-        for f in range(T):
-            jtj[f] += np.dot(Jb[f].T, Jb[f])
+                            gtwj[v, f, c, k] += c0 * Jb[6 * u + 2 * c, k] + c1 * Jb[6 * u + 2 * c + 1, k]
     return jtj, gtwj

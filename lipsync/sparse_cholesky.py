@@ -175,20 +175,6 @@ def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
 
 
 @njit(cache=True, nogil=True)
-def _solve_lower(Lp, Li, Lx, dinv, src, rows, out, work):
-    """``L y = src[rows]`` (pivot order) into ``out`` (n, r)."""
-    n = len(Lp) - 1
-    r = src.shape[1]
-    none = np.zeros((0, r))
-    for c0 in range(0, r, COLUMN_BLOCK):
-        rb = min(COLUMN_BLOCK, r - c0)
-        _gather_lower(Lp, Li, Lx, dinv, src, rows, none, rows, work, c0, rb, np.empty(0))
-        for j in range(n):
-            for c in range(rb):
-                out[j, c0 + c] = work[j, c]
-
-
-@njit(cache=True, nogil=True)
 def _lower_blocks(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, yb, sq):
     """``yb[b] = L^-1 (src[rows] - minus[minus_rows])`` by blocks of columns, ``sq`` the columns'
     squared norms."""
@@ -301,17 +287,6 @@ class SparseCholesky:
         self.solve_rows(b2, np.arange(self.n), x)
         return x.reshape(b.shape)
 
-    def solve_lower(self, b):
-        """``y = L^{-1} P b`` for b (n, r): (n, r), rows in pivot order. ``y^T y = b^T A^{-1} b``
-        (the Gram matrix of solutions at half the cost of a solve)."""
-        b = np.ascontiguousarray(b, dtype=np.float64)
-        if b.ndim != 2 or b.shape[0] != self.n:
-            raise InputError(f"right-hand side must have shape ({self.n}, r), got {b.shape}")
-        y = np.empty(b.shape)
-        w = np.empty((self.n, min(b.shape[1], COLUMN_BLOCK)))
-        _solve_lower(self._Lp, self._Li, self._Lx, self._dinv, b, self.perm_, y, w)
-        return y
-
     def solve_rows(self, src, rows, out, minus=None, work=None):
         """Solve ``A x = src[rows] - minus`` and write ``out[rows] = x``, without copies around it.
 
@@ -334,7 +309,7 @@ class SparseCholesky:
         w = np.empty((self.n, rb)) if work is None else work[:self.n * rb].reshape(self.n, rb)
         _solve(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, out, w)
 
-    def lower_rows(self, src, rows, minus=None, out=None):
+    def lower_rows(self, src, rows, minus=None, out=None, block=COLUMN_BLOCK):
         """The first half of :meth:`solve_rows`: ``y = L^{-1} P (src[rows] - minus)``.
 
         ``y`` holds, for every right-hand side, what the second half
@@ -349,18 +324,21 @@ class SparseCholesky:
             Row of ``src`` of each unknown.
         minus : (n, r) float, C-contiguous, optional
             Subtracted from the right-hand sides (rows in unknown order).
-        out : (ceil(r / COLUMN_BLOCK), n, min(r, COLUMN_BLOCK)) float, optional
-            Receives ``y``, by blocks of columns.
+        out : (ceil(r / rb), n, rb) float, optional
+            Receives ``y``, by blocks of ``rb = min(r, block)`` columns.
+        block : int
+            Columns solved in a pass over ``L`` (e.g. the columns that belong together, so that
+            each block of ``y`` holds them contiguously).
 
         Returns
         -------
-        y : (ceil(r / COLUMN_BLOCK), n, min(r, COLUMN_BLOCK)) float
+        y : (ceil(r / rb), n, rb) float
             Column ``c`` of ``y`` is ``y[c // rb, :, c % rb]`` (rows in pivot order).
         sq : (r,) float
             ``|y_c|^2`` per column.
         """
         r = src.shape[1]
-        rb = min(r, COLUMN_BLOCK)
+        rb = min(r, block)
         shape = (-(-r // rb), self.n, rb)
         y = np.empty(shape) if out is None else out.reshape(shape)
         picked = np.asarray(rows, dtype=np.int64)[self.perm_]

@@ -124,14 +124,15 @@ def test_schur_terms_match_numpy_reference(random_blend):
     T, K = W.shape
     coef = g * area[:, None, None]
     E2, tri_b, coef_b, _, area_b = blocks(d)
-    jtj, gtwj = kern.schur_terms(E2, W, tri_b, coef_b, area_b, n)
+    init = np.random.default_rng(14).normal(size=(n, 3, K))
+    jtj, gtwj = kern.schur_terms(kern.example_columns(E2), W, tri_b, coef_b, area_b, init)
     _, dM = dg.nonlinear_blend(W, d["logs"], d["S"], with_jacobian=True)
     dMB = np.einsum("tmkij,mjl->tmkil", dM, d["B"])  # (T, m, K, 3, 2)
     assert_allclose(jtj, np.einsum("m,tmkil,tmjil->tkj", area, dMB, dMB), rtol=1e-11, atol=1e-11)
-    ref = np.zeros((n, 3, T, K))
+    ref = np.repeat(init[:, None], T, axis=1)  # (n, T, 3, K)
     for t in range(len(tri)):
         for l in range(3):
-            ref[tri[t, l]] += np.einsum("j,fkcj->cfk", coef[t, :, l], dMB[:, t])
+            ref[tri[t, l]] += np.einsum("j,fkcj->fck", coef[t, :, l], dMB[:, t])
     assert_allclose(gtwj, ref, rtol=1e-11, atol=1e-11)
 
 

@@ -53,13 +53,16 @@ def test_solve_matches_scipy(r):
 
 
 @pytest.mark.parametrize("r", [5, 100])
-def test_lower_solve_gives_the_gram_matrix_of_the_solutions(r):
+def test_lower_half_gives_the_gram_matrix_of_the_solutions(r):
     A = grid_laplacian()
     b = np.random.default_rng(r).normal(size=(A.shape[0], r))
     ch = SparseCholesky(A)
-    y = ch.solve_lower(b)
+    y, sq = ch.lower_rows(b, np.arange(A.shape[0]), block=5)
+    assert y.shape == (r // 5, A.shape[0], 5)
+    y = y.transpose(1, 0, 2).reshape(A.shape[0], r)
     assert_allclose(y.T @ y, b.T @ ch.solve(b), rtol=1e-10, atol=1e-12)
     assert_allclose(ch.L_ @ y, b[ch.perm_], atol=1e-12)
+    assert_allclose(sq, np.einsum("ic,ic->c", y, y), rtol=1e-12)
 
 
 @pytest.mark.parametrize("r", [7, 100])  # 100: three blocks of columns
@@ -145,9 +148,3 @@ def test_right_hand_side_of_the_wrong_length_is_an_error():
     ch = SparseCholesky(grid_laplacian())
     with pytest.raises(InputError, match="right-hand side has 5 rows"):
         ch.solve(np.ones(5))
-
-
-def test_lower_solve_of_the_wrong_shape_is_an_error():
-    ch = SparseCholesky(grid_laplacian())
-    with pytest.raises(InputError, match=r"right-hand side must have shape \(600, r\), got \(600,\)"):
-        ch.solve_lower(np.ones(600))

@@ -16,8 +16,8 @@ reused and BFGS-updated Schur complement), the reference path (``sequence=False,
 secant=False``: every frame on its own, the older implementation's path) and a tight
 reference (reference path with ``tol=1e-9``) on the first ``--reference-frames`` frames; the
 weight and mesh differences to the tight reference say how well each converged.
-``meshik_per_frame_counts`` (all frames; the reference path's: its frames) per frame: Poisson
-right-hand-side columns (of the half-solves that give energies), Schur complements, energy
+``meshik_per_frame_counts`` (all frames; the reference path's: its frames) per frame: columns
+of the first half-solves (3 an energy, 3K a Schur complement), Schur complements, energy
 evaluations (a pass over the active triangles and the first half of a 3-column solve) and
 gradient evaluations (for the evaluated points that are kept: the second half of the solve, the
 mesh, and a second pass over the active triangles).
@@ -99,12 +99,12 @@ def _solver_counts(fn):
     from lipsync import meshik
     from lipsync.sparse_cholesky import SparseCholesky
 
-    counts = {"solver_columns": 0, "schur_complements": 0, "evaluations": 0, "gradient_evaluations": 0}
+    counts = {"half_solve_columns": 0, "schur_complements": 0, "evaluations": 0, "gradient_evaluations": 0}
     originals = SparseCholesky.lower_rows, meshik.MeshIK._hessian, meshik.MeshIK._energies, meshik.MeshIK._gradients
     lower, hessian, energies, gradients = originals
 
     def counting_lower(self, src, *args, **kw):
-        counts["solver_columns"] += src.shape[1]
+        counts["half_solve_columns"] += src.shape[1]
         return lower(self, src, *args, **kw)
 
     def counting_hessian(self, system, W, *args):
