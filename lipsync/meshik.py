@@ -534,9 +534,10 @@ class MeshIK:
         With ``b`` the right-hand side and ``x_C`` the fixed vertices, the minimum over the free
         vertices is ``E = c + x_C^T A_CC x_C - 2 x_C . b_C - |y|^2`` with ``y = L^-1 P (b_f -
         A_fC x_C)`` and ``c = sum_t a_t |M_t B_t|^2``: the losing one of two candidate starts
-        costs no second half-solve and no residual pass. (``c`` and ``|y|^2`` nearly cancel
-        near a good fit, so this energy is good to about 1e-11 relative: enough to choose
-        between starts, not for the line search, which takes the residual's energy.)
+        costs no second half-solve and no residual pass. (``c`` and ``|y|^2`` nearly cancel: on
+        the ICT head ``c`` is 2-5e4 times ``E``, and this energy was within 6e-9 of the
+        residual's, relative. Enough to choose between starts, where a closer call means
+        equally good starts; the line search takes the residual's energy.)
         """
         n, T, nc = self.n_vertices, len(W), len(fixed_ids)
         rhs, fwf = kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,

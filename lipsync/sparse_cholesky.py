@@ -145,6 +145,21 @@ def _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb, 
                 work[i, c] -= v * work[j, c]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _upper_row(Lp, Li, Lx, dinv, work, acc, rb, j):
+    """Row ``j`` of ``L^T z = y`` in place in ``work`` (columns ``:rb``), the rows below it done."""
+    for c in range(rb):
+        acc[c] = work[j, c]
+    for p in range(Lp[j] + 1, Lp[j + 1]):
+        i = Li[p]
+        v = Lx[p]
+        for c in range(rb):
+            acc[c] -= v * work[i, c]
+    dj = dinv[j]
+    for c in range(rb):
+        work[j, c] = acc[c] * dj
+
+
 @njit(cache=True, nogil=True)
 def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
     """``work = src[rows] - minus[minus_rows]``; ``L y = work``; ``L^T z = y``; ``out[rows] = z``.
@@ -160,18 +175,10 @@ def _solve(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, out, work):
         _gather_lower(Lp, Li, Lx, dinv, src, rows, minus, minus_rows, work, c0, rb, np.empty(0))
         acc = np.empty(rb)
         for j in range(n - 1, -1, -1):
-            for c in range(rb):
-                acc[c] = work[j, c]
-            for p in range(Lp[j] + 1, Lp[j + 1]):
-                i = Li[p]
-                v = Lx[p]
-                for c in range(rb):
-                    acc[c] -= v * work[i, c]
-            dj = dinv[j]
+            _upper_row(Lp, Li, Lx, dinv, work, acc, rb, j)
             o = rows[j]
             for c in range(rb):
-                out[o, c0 + c] = acc[c] * dj
-                work[j, c] = acc[c] * dj
+                out[o, c0 + c] = work[j, c]
 
 
 @njit(cache=True, nogil=True)
@@ -200,16 +207,7 @@ def _upper_blocks(Lp, Li, Lx, dinv, yb, r, cols, rows, out):
         work = yb[b]
         acc = np.empty(w)
         for j in range(n - 1, -1, -1):
-            for c in range(w):
-                acc[c] = work[j, c]
-            for p in range(Lp[j] + 1, Lp[j + 1]):
-                i = Li[p]
-                v = Lx[p]
-                for c in range(w):
-                    acc[c] -= v * work[i, c]
-            dj = dinv[j]
-            for c in range(w):
-                work[j, c] = acc[c] * dj
+            _upper_row(Lp, Li, Lx, dinv, work, acc, w, j)
             o = rows[j]
             for q in range(len(src)):
                 out[o, src[q]] = work[j, off[q]]
