@@ -148,19 +148,24 @@ def moving_anchor():
     return MeshIK(V, F, np.stack(X), anchors=[0, 20])
 
 
-def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anchor):
-    mk = moving_anchor
-    n, K = mk.n_vertices, mk.n_examples
-    rng = np.random.default_rng(15)
+def evaluation_case(mk, T, rng):
+    """What MeshIK.solve hands its evaluations for 3 controls with random targets and
+    weights: (system, W (T, K), base, D, fixed ids)."""
+    K = mk.n_examples
     controls = np.array([5, 17, 33])
     anchors = np.setdiff1d(mk.anchors_, controls)
     fixed = np.concatenate([anchors, controls])
-    system = mk._system(fixed)
     D = np.zeros((K, len(fixed), 3))
     D[:, :len(anchors)] = mk._anchor_delta(anchors)
-    targets = rng.normal(size=(1, len(controls), 3))
-    base = np.concatenate([mk.rest_V[anchors][None], targets], axis=1)
-    W = rng.uniform(0, 0.6, size=(1, K))
+    base = np.concatenate([mk.rest_V[anchors][None].repeat(T, 0), rng.normal(size=(T, len(controls), 3))], axis=1)
+    W = rng.uniform(0, 0.6, size=(T, K))
+    return mk._system(fixed), W, base, D, fixed
+
+
+def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anchor):
+    mk = moving_anchor
+    K = mk.n_examples
+    system, W, base, D, fixed = evaluation_case(mk, 1, np.random.default_rng(15))
     E, grad, x = mk._evaluate(system, W, base, D, fixed)
     # the energy as the quadratic form x^T L x - 2 x^T r + sum a |F|^2 (over all triangles)
     rhs = mk._rhs(W)
@@ -183,17 +188,7 @@ def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anch
 
 def test_energy_from_the_half_solve_matches_the_residual_energy(moving_anchor):
     mk = moving_anchor
-    K = mk.n_examples
-    rng = np.random.default_rng(21)
-    controls = np.array([5, 17, 33])
-    anchors = np.setdiff1d(mk.anchors_, controls)
-    fixed = np.concatenate([anchors, controls])
-    system = mk._system(fixed)
-    D = np.zeros((K, len(fixed), 3))
-    D[:, :len(anchors)] = mk._anchor_delta(anchors)
-    T = 5
-    base = np.concatenate([mk.rest_V[anchors][None].repeat(T, 0), rng.normal(size=(T, len(controls), 3))], axis=1)
-    W = rng.uniform(0, 0.6, size=(T, K))
+    system, W, base, D, fixed = evaluation_case(mk, 5, np.random.default_rng(21))
     E, grad, x = mk._evaluate(system, W, base, D, fixed)
     E_half, state = mk._energies(system, W, base, D, fixed)
     assert_allclose(E_half, E, rtol=1e-10)
