@@ -95,7 +95,7 @@ def _profile(fn, top=10):
 
 
 def _solver_counts(fn):
-    """Run fn counting Poisson right-hand-side columns, Schur complements and evaluations."""
+    """Run fn counting half-solve columns, Schur complements, energy and gradient evaluations."""
     from lipsync import meshik
     from lipsync.sparse_cholesky import SparseCholesky
 
