@@ -304,10 +304,10 @@ class MeshIK:
     # Per-frame vertex arrays are vertex-major (n, 3, T): the layout the solver takes as
     # right-hand sides (n, 3T), so no transposes between the kernels and the solves.
     def _rhs(self, W):
-        """G^T A M(w) B over all vertices (n, 3, T)."""
-        rhs, _ = kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,
-                                self._buffer("rhs", (self.n_vertices, 3, len(W))))
-        return rhs
+        """G^T A M(w) B over all vertices (n, 3, T), and sum_t a_t |M_t B_t|^2 (T,) over the
+        active triangles."""
+        return kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,
+                              self._buffer("rhs", (self.n_vertices, 3, len(W))))
 
     def _poisson(self, system, rhs, fixed_pos, x=None):
         """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
@@ -355,7 +355,7 @@ class MeshIK:
         def run(my_starts):
             for i in my_starts:
                 Wc = W[i:i + chunk]
-                rhs = self._rhs(Wc)
+                rhs, _ = self._rhs(Wc)
                 x = self._poisson(self._blend_system, rhs, self._fixed_positions(Wc, D),
                                   self._buffer("x", (self.n_vertices, 3, len(Wc))))
                 out[i:i + chunk] = x.transpose(2, 0, 1)
@@ -521,11 +521,6 @@ class MeshIK:
                                    f"{int((~conv).sum())} of {T} frames; raise max_iter or tol")
         return MeshIKResult(W, points, iters, conv, energy, err)
 
-    def _evaluate(self, system, W, base, D, fixed_ids):
-        """Energy (T,), negative half-gradient psi^T A e (T, K) and the mesh x (n, 3, T) at W."""
-        _, state = self._energies(system, W, base, D, fixed_ids)
-        return self._gradients(system, state, np.arange(len(W)), D, fixed_ids)
-
     def _energies(self, system, W, base, D, fixed_ids):
         """Energies (T,) at W from the first half of the Poisson solve, and the state from which
         one call of :meth:`_gradients` finishes the frames it is asked for (in this thread's work
@@ -540,8 +535,7 @@ class MeshIK:
         equally good starts; the line search takes the residual's energy.)
         """
         n, T, nc = self.n_vertices, len(W), len(fixed_ids)
-        rhs, fwf = kern.blend_rhs(self._E2, W, self._tri, self._coef, self._area, self._g0,
-                                  self._buffer("rhs", (n, 3, T)))
+        rhs, fwf = self._rhs(W)
         xC = self._fixed_positions(W, D, base)
         xCf = xC.reshape(nc, 3 * T)
         rb = min(3 * T, COLUMN_BLOCK)

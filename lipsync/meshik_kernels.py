@@ -374,7 +374,9 @@ def schur_terms(Et, W, tri, coef, area, init):
         for f in range(T):
             gtwj[v, f] = init[v]
     y = np.empty((9, B))
-    m = np.empty((27, B))  # the Rodrigues coefficients (3), R (9), J_l (9), R S(w) B (6)
+    yf = y.reshape(-1)
+    work = np.empty(10 * B)  # _blend_rows': the Rodrigues coefficients, R S(w) B, |R S(w) B|^2
+    m = np.empty((18, B))  # R (9), J_l (9)
     jk = np.empty((K, 6, B))
     Jb = np.empty((6 * B, K))
     sa = np.empty(B)
@@ -390,41 +392,26 @@ def schur_terms(Et, W, tri, coef, area, init):
                     wk = W[f, k]
                     for u in range(B):
                         y[i, u] += wk * Eb[i, k, u]
-            for u in range(B):
-                a, b, c3 = _series(y[0, u] * y[0, u] + y[1, u] * y[1, u] + y[2, u] * y[2, u])
-                m[0, u] = a
-                m[1, u] = b
-                m[2, u] = c3
-            for u in range(B):
-                t2 = y[0, u] * y[0, u] + y[1, u] * y[1, u] + y[2, u] * y[2, u]
-                if t2 >= SERIES_T2:
-                    m[0, u], m[1, u], m[2, u] = rodrigues(t2)
+            _blend_rows(yf, work, B)
             for u in range(B):
                 r0, r1, r2 = y[0, u], y[1, u], y[2, u]
                 t2 = r0 * r0 + r1 * r1 + r2 * r2
-                R00, R01, R02, R10, R11, R12, R20, R21, R22 = _matrix(m[0, u], m[1, u], r0, r1, r2, t2)
-                J00, J01, J02, J10, J11, J12, J20, J21, J22 = _matrix(m[1, u], m[2, u], r0, r1, r2, t2)
-                m[3, u], m[4, u], m[5, u], m[6, u], m[7, u] = R00, R01, R02, R10, R11
-                m[8, u], m[9, u], m[10, u], m[11, u] = R12, R20, R21, R22
-                m[12, u], m[13, u], m[14, u], m[15, u], m[16, u] = J00, J01, J02, J10, J11
-                m[17, u], m[18, u], m[19, u], m[20, u] = J12, J20, J21, J22
-                y3, y4, y5, y6, y7, y8 = y[3, u], y[4, u], y[5, u], y[6, u], y[7, u], y[8, u]
-                m[21, u] = R00 * y3 + R01 * y5 + R02 * y7
-                m[22, u] = R00 * y4 + R01 * y6 + R02 * y8
-                m[23, u] = R10 * y3 + R11 * y5 + R12 * y7
-                m[24, u] = R10 * y4 + R11 * y6 + R12 * y8
-                m[25, u] = R20 * y3 + R21 * y5 + R22 * y7
-                m[26, u] = R20 * y4 + R21 * y6 + R22 * y8
+                a, b, c3 = work[u], work[B + u], work[2 * B + u]
+                m[0, u], m[1, u], m[2, u], m[3, u], m[4, u], m[5, u], m[6, u], m[7, u], m[8, u] = \
+                    _matrix(a, b, r0, r1, r2, t2)
+                m[9, u], m[10, u], m[11, u], m[12, u], m[13, u], m[14, u], m[15, u], m[16, u], m[17, u] = \
+                    _matrix(b, c3, r0, r1, r2, t2)
             for k in range(K):
                 for u in range(B):
-                    R00, R01, R02, R10, R11 = m[3, u], m[4, u], m[5, u], m[6, u], m[7, u]
-                    R12, R20, R21, R22 = m[8, u], m[9, u], m[10, u], m[11, u]
-                    q00, q01, q10, q11, q20, q21 = m[21, u], m[22, u], m[23, u], m[24, u], m[25, u], m[26, u]
+                    R00, R01, R02, R10, R11 = m[0, u], m[1, u], m[2, u], m[3, u], m[4, u]
+                    R12, R20, R21, R22 = m[5, u], m[6, u], m[7, u], m[8, u]
+                    q00, q01, q10 = work[3 * B + u], work[4 * B + u], work[5 * B + u]
+                    q11, q20, q21 = work[6 * B + u], work[7 * B + u], work[8 * B + u]
                     e0, e1, e2, e3, e4 = Eb[0, k, u], Eb[1, k, u], Eb[2, k, u], Eb[3, k, u], Eb[4, k, u]
                     e5, e6, e7, e8 = Eb[5, k, u], Eb[6, k, u], Eb[7, k, u], Eb[8, k, u]
-                    o0 = m[12, u] * e0 + m[13, u] * e1 + m[14, u] * e2
-                    o1 = m[15, u] * e0 + m[16, u] * e1 + m[17, u] * e2
-                    o2 = m[18, u] * e0 + m[19, u] * e1 + m[20, u] * e2
+                    o0 = m[9, u] * e0 + m[10, u] * e1 + m[11, u] * e2
+                    o1 = m[12, u] * e0 + m[13, u] * e1 + m[14, u] * e2
+                    o2 = m[15, u] * e0 + m[16, u] * e1 + m[17, u] * e2
                     # rows (c, j) of [omega_k]_x Q + R (S_k B)
                     jk[k, 0, u] = o1 * q20 - o2 * q10 + R00 * e3 + R01 * e5 + R02 * e7
                     jk[k, 1, u] = o1 * q21 - o2 * q11 + R00 * e4 + R01 * e6 + R02 * e8

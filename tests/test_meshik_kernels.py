@@ -162,13 +162,19 @@ def evaluation_case(mk, T, rng):
     return mk._system(fixed), W, base, D, fixed
 
 
+def evaluate(mk, system, W, base, D, fixed):
+    """Energy, half-gradient and mesh of every frame at W: both halves of an evaluation."""
+    _, state = mk._energies(system, W, base, D, fixed)
+    return mk._gradients(system, state, np.arange(len(W)), D, fixed)
+
+
 def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anchor):
     mk = moving_anchor
     K = mk.n_examples
     system, W, base, D, fixed = evaluation_case(mk, 1, np.random.default_rng(15))
-    E, grad, x = mk._evaluate(system, W, base, D, fixed)
+    E, grad, x = evaluate(mk, system, W, base, D, fixed)
     # the energy as the quadratic form x^T L x - 2 x^T r + sum a |F|^2 (over all triangles)
-    rhs = mk._rhs(W)
+    rhs, _ = mk._rhs(W)
     M = dg.nonlinear_blend(W, mk.logs_, mk.stretch_)[0] @ mk.B[mk.active_]
     F_all = np.broadcast_to(W.sum() * mk.B, mk.B.shape).copy()
     F_all[mk.active_] = M
@@ -181,15 +187,15 @@ def test_evaluate_energy_is_the_quadratic_form_and_gradient_is_exact(moving_anch
     for k in range(K):
         e = np.zeros((1, K))
         e[0, k] = h
-        fd[k] = (mk._evaluate(system, W + e, base, D, fixed)[0][0]
-                 - mk._evaluate(system, W - e, base, D, fixed)[0][0]) / (2 * h)
+        fd[k] = (evaluate(mk, system, W + e, base, D, fixed)[0][0]
+                 - evaluate(mk, system, W - e, base, D, fixed)[0][0]) / (2 * h)
     assert_allclose(-2 * grad[0], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
 
 
 def test_energy_from_the_half_solve_matches_the_residual_energy(moving_anchor):
     mk = moving_anchor
     system, W, base, D, fixed = evaluation_case(mk, 5, np.random.default_rng(21))
-    E, grad, x = mk._evaluate(system, W, base, D, fixed)
+    E, grad, x = evaluate(mk, system, W, base, D, fixed)
     E_half, state = mk._energies(system, W, base, D, fixed)
     assert_allclose(E_half, E, rtol=1e-10)
     # finishing some frames of the state gives those frames of the full evaluation
