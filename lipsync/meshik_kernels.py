@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 #: Triangles per block: a block's work rows (36 rows of 128 x S numbers, 1.2 MB at S = 32) and
-#: its slice of the examples stay within the 2nd-level cache (4 MB here). 256 triangles were as
+#: its slice of the examples stay within the 2nd-level cache (2 MB a core here). 256 triangles were as
 #: fast up to 16 frames and 1.6x slower at 32.
 TRIANGLE_BLOCK = 128
 
@@ -428,10 +428,12 @@ def schur_terms(Et, W, tri, coef, area, init):
                 if sa[u] == 0.0:  # a padded triangle
                     continue
                 t = blk * B + u
+                unscale = 1.0 / sa[u]
                 for l in range(3):
-                    v = tri[t, l]
-                    c0, c1 = coef[t, 0, l] / sa[u], coef[t, 1, l] / sa[u]
+                    rows = gtwj[tri[t, l], f]  # (3, K): a view, so the loop below indexes two axes
+                    c0, c1 = coef[t, 0, l] * unscale, coef[t, 1, l] * unscale
                     for c in range(3):
+                        r = 6 * u + 2 * c
                         for k in range(K):
-                            gtwj[v, f, c, k] += c0 * Jb[6 * u + 2 * c, k] + c1 * Jb[6 * u + 2 * c + 1, k]
+                            rows[c, k] += c0 * Jb[r, k] + c1 * Jb[r + 1, k]
     return jtj, gtwj
