@@ -408,6 +408,17 @@ def test_error_weights_shape(small):
         mk.blend(np.ones((3, 5)))
 
 
+def test_bench_reads_the_stolen_cpu_time(tmp_path):
+    from lipsync.bench.meshik import machine_jiffies
+
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 5 20 300 7 0 3 65 0 0\ncpu0 50 2 10 150 3 0 1 30 0 0\n")
+    assert machine_jiffies(stat) == (65, 500)
+    assert machine_jiffies(tmp_path / "absent") is None
+    stat.write_text("intr 1 2 3 4 5 6 7 8 9\n")
+    assert machine_jiffies(stat) is None
+
+
 # -- real data: the ICT-FaceKit face area -------------------------------------------------------
 @pytest.fixture(scope="module")
 def ict_face(ict_dir):

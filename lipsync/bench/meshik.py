@@ -8,7 +8,8 @@ landmarks). Seeded convex weight trajectories (smooth, a few shapes active at a 
 recovered weights can be compared with the true ones), (c) linear blendshapes; for the full
 head and for the face area (vertices 0..9408). Times are wall-clock times of whole batches
 divided by the frame count, measured after a warm-up call (numba compilation excluded); CPU
-times and the load average are recorded too (the machine is shared).
+times, the load average and the share of the machine's CPU time the hypervisor stole during
+the timed blend and MeshIK calls are recorded too (the machine is shared).
 
 MeshIK runs three ways on the same targets: the fast default (``sequence=True``: frames in
 segments, each frame starting from the previous solution moved as the warm start moved, with a
@@ -69,14 +70,34 @@ def weight_trajectories(T, K, seed=0):
     return np.concatenate([1 - w.sum(axis=1, keepdims=True), w], axis=1)
 
 
+def machine_jiffies(stat="/proc/stat"):
+    """The machine's CPU time so far, ``(stolen, total)`` in clock ticks (Linux), or None.
+
+    ``stolen`` is the time the hypervisor ran something else while this machine's CPUs had work
+    ("steal" in ``/proc/stat``); on the shared 2-core VM it was up to a quarter of the CPU time
+    during MeshIK runs, which the wall-clock rates include.
+    """
+    try:
+        fields = Path(stat).read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return ticks[7], sum(ticks)
+
+
 def _timed(fn, *args, **kw):
-    t, c = time.perf_counter(), time.process_time()
+    t, c, j = time.perf_counter(), time.process_time(), machine_jiffies()
     out = fn(*args, **kw)
     _CPU[0] = time.process_time() - c  # CPU seconds of all threads of the last call
+    j2 = machine_jiffies()
+    _STEAL[0] = (j2[0] - j[0]) / max(j2[1] - j[1], 1) if j and j2 else None
     return out, time.perf_counter() - t
 
 
 _CPU = [0.0]
+_STEAL = [None]  # the share of the machine's CPU time stolen by the hypervisor during the last call
 
 
 def _profile(fn, top=10):
@@ -149,12 +170,12 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
     T = len(weights)
     mk.blend(weights[:2])  # warm-up (numba)
     pts, t_blend = _timed(mk.blend, weights)
-    c_blend = _CPU[0]
+    c_blend, steal_blend = _CPU[0], _STEAL[0]
     _, t_lin = _timed(mk.linear_blend, weights)
     targets = pts[:solve_frames, controls]
     _, t_factor = _timed(mk.solve, controls, targets[:1])  # warm-up + control-set factorisation
     res, t_solve = _timed(mk.solve, controls, targets)
-    c_solve = _CPU[0]
+    c_solve, steal_solve = _CPU[0], _STEAL[0]
     res_1, t_solve_1 = _timed(mk.solve, controls, targets, threads=1)
     n_gn = min(30, solve_frames)
     res_gn, t_gn = _timed(mk.solve, controls, targets[:n_gn], refresh=1)
@@ -182,10 +203,12 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "precompute_s": t_pre,
         "blend_ms_per_frame": 1e3 * t_blend / T, "blend_fps": T / t_blend,
         "blend_cpu_ms_per_frame": 1e3 * c_blend / T,
+        "blend_cpu_stolen_share": steal_blend,
         "linear_blend_ms_per_frame": 1e3 * t_lin / T,
         "meshik_first_call_s (factorisation + 1 frame)": t_factor,
         "meshik_ms_per_frame": 1e3 * t_solve / solve_frames, "meshik_fps": solve_frames / t_solve,
         "meshik_cpu_ms_per_frame": 1e3 * c_solve / solve_frames,
+        "meshik_cpu_stolen_share": steal_solve,
         "meshik_settings": "defaults: tol=1e-4, chunk=16 (lanes a thread), sequence=True, secant=True, refresh=10, threads=2",
         "meshik_1_thread": {"ms_per_frame": 1e3 * t_solve_1 / solve_frames, "fps": solve_frames / t_solve_1,
                             "max_weight_difference_to_2_threads": float(np.abs(res_1.weights - res.weights).max())},
