@@ -74,7 +74,7 @@ def machine_jiffies(stat="/proc/stat"):
     """The machine's CPU time so far, ``(stolen, total)`` in clock ticks (Linux), or None.
 
     ``stolen`` is the time the hypervisor ran something else while this machine's CPUs had work
-    ("steal" in ``/proc/stat``); on the shared 2-core VM it was up to a quarter of the CPU time
+    ("steal" in ``/proc/stat``); on the shared 2-core VM it was 24-29 % of the CPU time
     during MeshIK runs, which the wall-clock rates include.
     """
     try:
