@@ -538,9 +538,8 @@ class MeshIK:
         rhs, fwf = self._rhs(W)
         xC = self._fixed_positions(W, D, base)
         xCf = xC.reshape(nc, 3 * T)
-        rb = min(3 * T, COLUMN_BLOCK)
         y, sq = system.factor.lower_rows(rhs.reshape(n, 3 * T), system.free, minus=system.L_fC @ xCf,
-                                         out=self._buffer("lower", (-(-3 * T // rb) * len(system.free) * rb,)))
+                                         out=self._buffer("lower", system.factor.lower_shape(3 * T)))
         fixed_term = ((system.L_CC @ xCf - 2.0 * rhs[fixed_ids].reshape(nc, 3 * T)) * xCf).sum(axis=0)
         s = W.sum(axis=1)
         E = fwf + self._c_static * s * s + (fixed_term - sq).reshape(3, T).sum(axis=0)

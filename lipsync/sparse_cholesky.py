@@ -336,14 +336,19 @@ class SparseCholesky:
             ``|y_c|^2`` per column.
         """
         r = src.shape[1]
-        rb = min(r, block)
-        shape = (-(-r // rb), self.n, rb)
+        shape = self.lower_shape(r, block)
         y = np.empty(shape) if out is None else out.reshape(shape)
         picked = np.asarray(rows, dtype=np.int64)[self.perm_]
         m = np.zeros((0, r)) if minus is None else minus
         sq = np.empty(r)
         _lower_blocks(self._Lp, self._Li, self._Lx, self._dinv, src, picked, m, self.perm_, y, sq)
         return y, sq
+
+    def lower_shape(self, r, block=COLUMN_BLOCK):
+        """The shape ``(ceil(r / rb), n, rb)``, ``rb = min(r, block)``, of :meth:`lower_rows`' ``y``
+        for ``r`` right-hand sides (e.g. to size a reused ``out``)."""
+        rb = min(r, block)
+        return -(-r // rb), self.n, rb
 
     def upper_rows(self, y, r, columns, rows, out):
         """The second half of :meth:`solve_rows` for some columns of :meth:`lower_rows`'s ``y``:
