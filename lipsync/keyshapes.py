@@ -55,11 +55,11 @@ Key-shapes file (NPZ, :func:`save_keyshapes` / :func:`load_keyshapes`), K key-sh
 ``transform_*``                            the fitted :class:`lipsync.features.FrameFeaturizer`
 =====================  ==================  ================================================
 
-Inputs are frame NPZ paths (fields read by :func:`load_frame_fields`) or frame records,
-mappings with at least ``valid`` (T,) bool and ``canonical`` (T, 478, 3), and ``time`` (T,),
-``mouth_crop`` (T, 48, 96) uint8, ``crop_center`` (3,), ``crop_pixel_size`` () where
-present (the crops are needed for appearance features). Only valid frames are used; their
-features must be finite.
+Inputs are frame NPZ paths (:mod:`lipsync.tracking`; only the fields
+``KeyShapes.FRAME_FIELDS`` are read) or frame records, mappings with at least ``valid`` (T,)
+bool and ``canonical`` (T, 478, 3), and ``time`` (T,), ``mouth_crop`` (T, 48, 96) uint8,
+``crop_center`` (3,), ``crop_pixel_size`` () where present (the crops are needed for
+appearance features). Only valid frames are used; their features must be finite.
 """
 
 import json
@@ -73,37 +73,13 @@ import numpy as np
 
 from lipsync.errors import ConvergenceError, InputError
 from lipsync.features import FrameFeaturizer, mouth_opening, valid_mask
+from lipsync.nnls import nnls_weights
+from lipsync.tracking import load_frames
 
 PAIR_SAMPLE = 50_000
 
 
 # --------------------------------------------------------------------------- frame records
-NEEDED_FIELDS = ("time", "valid", "canonical", "mouth_crop", "crop_center", "crop_pixel_size")
-
-
-def load_frame_fields(path, fields=NEEDED_FIELDS):
-    """Read only ``fields`` of a frame NPZ (``lipsync.tracking``); the rest is not decompressed.
-
-    Raises
-    ------
-    InputError
-        Missing or unreadable file, or ``valid`` / ``canonical`` missing.
-    """
-    import zipfile
-
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            record = {k: npz[k] for k in fields if k in npz.files}
-    except FileNotFoundError as exc:
-        raise InputError("frame file not found", path) from exc
-    except (zipfile.BadZipFile, ValueError, OSError) as exc:
-        raise InputError(f"not a frame NPZ ({exc})", path) from exc
-    missing = [k for k in ("valid", "canonical") if k not in record]
-    if missing:
-        raise InputError(f"frame NPZ lacks fields {missing}", path)
-    return record
-
-
 def _as_clips(frames):
     """Normalise the accepted inputs to a list of (clip id, record, source)."""
     if isinstance(frames, (str, Path)):
@@ -115,7 +91,7 @@ def _as_clips(frames):
     clips = []
     for clip, rec in items:
         source = rec if isinstance(rec, (str, Path)) else clip
-        record = load_frame_fields(rec) if isinstance(rec, (str, Path)) else rec
+        record = load_frames(rec, KeyShapes.FRAME_FIELDS) if isinstance(rec, (str, Path)) else rec
         for name in ("valid", "canonical"):
             if name not in record:
                 raise InputError(f"frame record lacks field {name!r}", source)
@@ -491,6 +467,9 @@ class KeyShapes:
     train_labels_ : (N,) int
     """
 
+    #: The fields of a frame NPZ (:mod:`lipsync.tracking`) that fitting and transforming read.
+    FRAME_FIELDS = ("time", "valid", "canonical", "mouth_crop", "crop_center", "crop_pixel_size")
+
     def __init__(self, features="landmarks", n_components=30, appearance_weight=1.0,
                  preference="median", preference_factor=30.0, damping=0.9, max_iter=1000,
                  convergence_iter=15, max_exact=2000, chunk_size=1000, dedup_threshold=0.0,
@@ -688,6 +667,55 @@ def load_keyshapes(path):
     return ks
 
 
+def keyshape_metrics(keyshapes, features=None, random_state=0):
+    """Reconstruction quality of the key-shapes against k-means and PCA with the same K.
+
+    Parameters
+    ----------
+    keyshapes : lipsync.keyshapes.KeyShapes
+    features : (N, D) float, optional
+        Frames to evaluate (default: the training features ``keyshapes.train_features_``).
+    random_state : int
+        Seed of k-means.
+
+    Returns
+    -------
+    dict
+        ``K``, ``n_frames``, and for ``ap`` (key-shapes, NNLS), ``kmeans`` (K centroids,
+        NNLS) and ``pca`` (K components, unconstrained, around the mean): ``mean`` and
+        ``p95`` of the per-frame relative error; ``share_max_weight_ge_0_5`` and
+        ``mean_weight_sum`` for the NNLS fits.
+    """
+    from sklearn.cluster import KMeans
+    from sklearn.decomposition import PCA
+
+    X = keyshapes.train_features_ if features is None else np.asarray(features, float)
+    X = X[np.isfinite(X).all(axis=1)]
+    K = keyshapes.n_keyshapes_
+    spread = keyshapes.feature_spread_
+
+    def summary(err, W=None):
+        rel = err / spread
+        out = {"mean": float(rel.mean()), "p95": float(np.percentile(rel, 95))}
+        if W is not None:
+            out["share_max_weight_ge_0_5"] = float((W.max(axis=1) >= 0.5).mean())
+            out["mean_weight_sum"] = float(W.sum(axis=1).mean())
+        return out
+
+    W, res = nnls_weights(X, keyshapes.keyshapes_)
+    result = {"K": int(K), "n_frames": int(len(X)),
+              "error": "||f - f_hat|| / training feature spread", "ap": summary(res, W)}
+    km = KMeans(n_clusters=K, n_init=3, random_state=random_state).fit(keyshapes.train_features_)
+    Wk, resk = nnls_weights(X, km.cluster_centers_)
+    result["kmeans"] = summary(resk, Wk)
+    n_pca = min(K, X.shape[1], len(keyshapes.train_features_))
+    pca = PCA(n_components=n_pca, random_state=random_state).fit(keyshapes.train_features_)
+    rec = pca.inverse_transform(pca.transform(X))
+    result["pca"] = summary(np.linalg.norm(X - rec, axis=1))
+    result["pca"]["n_components"] = int(n_pca)
+    return result
+
+
 def _peak_rss_gib():
     import resource
 
@@ -714,7 +742,7 @@ def build_keyshapes(frames, keyshapes_path, sheet_path=None, metrics_path=None, 
         Key-shapes NPZ (module docstring).
     sheet_path, metrics_path : str or os.PathLike, optional
         Contact sheet PNG (:func:`lipsync.contact_sheet.contact_sheet`) and metrics JSON
-        (:func:`lipsync.blendfit.keyshape_metrics` plus the AP statistics: stages,
+        (:func:`keyshape_metrics` plus the AP statistics: stages,
         iterations, ``seconds``, ``peak_rss_gib``).
     **config
         :class:`KeyShapes` parameters.
@@ -731,8 +759,6 @@ def build_keyshapes(frames, keyshapes_path, sheet_path=None, metrics_path=None, 
 
         sheet = contact_sheet(ks)
     if metrics_path is not None:
-        from lipsync.blendfit import keyshape_metrics
-
         metrics = keyshape_metrics(ks, random_state=ks.random_state)
         metrics.update(features=ks.features, preference=ks.preference_,
                        neutral_index=ks.neutral_index_, ap=dict(metrics["ap"], **ks.stats_))

@@ -488,8 +488,14 @@ def save_frames(path, data):
     save_npz(path, **{k: np.asarray(v) for k, v in data.items()})
 
 
-def load_frames(path):
+def load_frames(path, fields=None):
     """Read a frame NPZ written by :func:`save_frames`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    fields : sequence of str, optional
+        Read only these fields (the others are not decompressed); default all of the file's.
 
     Returns
     -------
@@ -499,18 +505,19 @@ def load_frames(path):
     Raises
     ------
     InputError
-        Missing file, not an NPZ, or a field of ``FRAME_FIELDS`` missing.
+        Missing file, not an NPZ, or a field of ``FRAME_FIELDS`` (or of ``fields``) missing.
     """
     import zipfile
 
     try:
         with np.load(path, allow_pickle=False) as npz:
-            data = {k: (npz[k][()] if npz[k].ndim == 0 else npz[k]) for k in npz.files}
+            names = npz.files if fields is None else [k for k in fields if k in npz.files]
+            data = {k: (npz[k][()] if npz[k].ndim == 0 else npz[k]) for k in names}
     except FileNotFoundError as exc:
         raise InputError("frame file not found", path) from exc
     except (zipfile.BadZipFile, ValueError, OSError) as exc:
         raise InputError(f"not a frame NPZ ({exc})", path) from exc
-    missing = [k for k in FRAME_FIELDS if k not in data]
+    missing = [k for k in (FRAME_FIELDS if fields is None else fields) if k not in data]
     if missing:
         raise InputError(f"frame NPZ lacks fields {missing}", path)
     return data

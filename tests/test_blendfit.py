@@ -5,7 +5,9 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.optimize import nnls
 
-from lipsync.blendfit import fit_clip, keyshape_metrics, load_weights, nnls_weights, save_weights
+from lipsync.blendfit import fit_clip, load_weights, save_weights
+from lipsync.keyshapes import keyshape_metrics
+from lipsync.nnls import nnls_weights
 from lipsync.errors import InputError
 
 

@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from lipsync import landmarks as lm
 from lipsync.errors import ConvergenceError, InputError
-from lipsync.keyshapes import (KeyShapes, identify_keyshapes, load_frame_fields, load_keyshapes,
+from lipsync.keyshapes import (KeyShapes, identify_keyshapes, load_keyshapes,
                                median_similarity, merge_consecutive, save_keyshapes,
                                select_exemplars, weighted_affinity_propagation)
 
@@ -221,7 +221,7 @@ def test_rule_entry_points(tmp_path):
         assert {"mean", "p95"} <= set(metrics[method])
     assert metrics["ap"]["share_max_weight_ge_0_5"] == 1.0  # every frame is near one shape
     assert (out / "sheet.png").stat().st_size > 0
-    table = fit_weights(paths["clip1"], out / "keyshapes.npz", out / "clip1.tsv")
+    table = fit_weights(paths["clip1"], load_keyshapes(out / "keyshapes.npz"), out / "clip1.tsv")
     back, W = load_weights(out / "clip1.tsv")
     assert W.shape == (len(records["clip1"]["valid"]), 5) and (W >= 0).all()
     assert_allclose(back["residual"], table["residual"], rtol=1e-8)
@@ -300,7 +300,12 @@ def test_error_unreadable_files(tmp_path):
     bad.write_text("not an npz")
     with pytest.raises(InputError, match="bad.npz"):
         load_keyshapes(bad)
-    with pytest.raises(InputError, match="bad.npz"):
-        load_frame_fields(bad)
+    with pytest.raises(InputError, match="bad.npz: not a frame NPZ"):
+        identify_keyshapes([bad])
     with pytest.raises(InputError, match="not found"):
         identify_keyshapes([tmp_path / "missing.npz"])
+    partial = tmp_path / "partial.npz"
+    rec = synthetic_records(seed=18, n_clips=1)[0]["clip0"]
+    np.savez(partial, valid=rec["valid"], canonical=rec["canonical"])
+    with pytest.raises(InputError, match=r"partial.npz: frame NPZ lacks fields \['time', 'mouth_crop'"):
+        identify_keyshapes([partial])

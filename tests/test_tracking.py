@@ -270,6 +270,10 @@ def test_save_load_roundtrip(tracked, tmp_path):
         assert_array_equal(back[k], v)
         assert np.asarray(back[k]).dtype == np.asarray(v).dtype
     assert list(path.parent.iterdir()) == [path]  # no temporary left behind
+    some = load_frames(path, ("valid", "canonical", "crop_pixel_size"))
+    assert set(some) == {"valid", "canonical", "crop_pixel_size"}
+    assert_array_equal(some["canonical"], tracked["canonical"])
+    assert np.ndim(some["crop_pixel_size"]) == 0
 
 
 def test_load_missing_frames(tmp_path):
@@ -289,3 +293,11 @@ def test_load_incomplete_frames(tmp_path):
     np.savez(path, time=np.zeros(3))
     with pytest.raises(InputError, match="lacks fields"):
         load_frames(path)
+
+
+def test_load_frames_lacking_a_requested_field(tmp_path):
+    path = tmp_path / "x.npz"
+    np.savez(path, time=np.zeros(3), valid=np.ones(3, bool))
+    assert set(load_frames(path, ("time", "valid"))) == {"time", "valid"}
+    with pytest.raises(InputError, match=r"x.npz: frame NPZ lacks fields \['canonical'\]"):
+        load_frames(path, ("valid", "canonical"))

@@ -44,9 +44,9 @@ def _grid_files(frames_dir):
 def _landmark_features(files):
     """Real landmark features of all valid frames, with clip numbers."""
     from lipsync.features import FrameFeaturizer
-    from lipsync.keyshapes import load_frame_fields
+    from lipsync.tracking import load_frames
 
-    recs = [load_frame_fields(f, ("valid", "canonical")) for f in files]
+    recs = [load_frames(f, ("valid", "canonical")) for f in files]
     canon = np.concatenate([r["canonical"][r["valid"]] for r in recs]).astype(float)
     groups = np.concatenate([np.full(int(r["valid"].sum()), c) for c, r in enumerate(recs)])
     fz = FrameFeaturizer("landmarks").fit(canon)
@@ -64,8 +64,8 @@ def _scaled(X, groups, n, rng):
 
 
 def _run_scale(queue, frames_dir, n, config):
-    from lipsync.blendfit import nnls_weights
     from lipsync.keyshapes import median_similarity, select_exemplars
+    from lipsync.nnls import nnls_weights
 
     X, groups = _landmark_features(_grid_files(frames_dir))
     X, groups = _scaled(X, groups, n, np.random.default_rng(0))
@@ -100,7 +100,7 @@ def scale_section(frames_dir, sizes, config):
 
 
 def _relerr(X, S, spread):
-    from lipsync.blendfit import nnls_weights
+    from lipsync.nnls import nnls_weights
 
     W, res = nnls_weights(X, S)
     rel = res / spread
@@ -147,8 +147,7 @@ def quality_section(frames_dir, subset, config, factors=(30.0, 5.0), chunk_sizes
 
 
 def grid_section(frames_dir, config):
-    from lipsync.blendfit import keyshape_metrics
-    from lipsync.keyshapes import identify_keyshapes
+    from lipsync.keyshapes import identify_keyshapes, keyshape_metrics
 
     files = _grid_files(frames_dir)
     identify_keyshapes(files[:2], **config)  # kernel compiled and imports done
@@ -164,8 +163,9 @@ def grid_section(frames_dir, config):
 
 
 def features_section(frames_dir, config, kinds=("landmarks", "appearance", "both")):
-    from lipsync.blendfit import nnls_weights
-    from lipsync.keyshapes import identify_keyshapes, load_frame_fields
+    from lipsync.keyshapes import KeyShapes, identify_keyshapes
+    from lipsync.nnls import nnls_weights
+    from lipsync.tracking import load_frames
 
     files = _grid_files(frames_dir)
     rng = np.random.default_rng(2)
@@ -173,7 +173,7 @@ def features_section(frames_dir, config, kinds=("landmarks", "appearance", "both
     n_test = max(1, len(files) // 5)
     test = [files[i] for i in sorted(order[:n_test])]
     train = [files[i] for i in sorted(order[n_test:])]
-    recs = [load_frame_fields(f) for f in test]
+    recs = [load_frames(f, KeyShapes.FRAME_FIELDS) for f in test]
     out = {"n_train_clips": len(train), "n_test_clips": len(test)}
     for kind in kinds:
         t0 = time.perf_counter()
