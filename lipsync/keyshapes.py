@@ -1,38 +1,13 @@
-"""Key-shape identification: Affinity Propagation over the training frames, at scale.
+"""Key-shape identification: the exemplar frames of the training set (:class:`KeyShapes`).
 
-Affinity Propagation (Frey & Dueck 2007) picks exemplar frames with the similarity
-``s(i, k) = -||f_i - f_k||^2`` and one preference for every frame; K is whatever AP finds.
-The message passing is scikit-learn's (same updates, damping, convergence test, tie noise
-and final refinement; the exemplars agree with :func:`sklearn.cluster.affinity_propagation`
-in the tests) fused into a numba kernel with float32 messages and no full-matrix
-temporaries (on 2,000 GRID frames: the same 23 exemplars as sklearn in 1.1 s vs 3.3 s CPU);
-numba caches the compiled kernel on disk (the first call in a fresh environment compiles for
-a few seconds). Dense AP needs O(N^2) time and memory, so for more than ``max_exact`` frames
-identification runs in two (or more) stages:
+Affinity Propagation (:mod:`lipsync.affinity`, exact or staged at scale) picks exemplar
+frames among the valid training frames with the similarity ``s(i, k) = -||f_i - f_k||^2`` of
+their features (:mod:`lipsync.features`) and one preference for every frame (by default a
+multiple of the median similarity); K is whatever AP finds. The exemplars are the key-shapes:
+real frames, with their landmarks and mouth images, that the artist sculpts.
 
-1. *Merge near-duplicate consecutive frames* (optional, ``dedup_threshold > 0``): within a
-   clip, runs of frames closer than ``dedup_threshold * spread`` to the run's first frame
-   become one unit of weight ``n`` (``spread``: root mean squared distance to the mean).
-2. *Chunks:* the units are split by a seeded random permutation into chunks of about
-   ``chunk_size``; AP runs on each chunk with the preference scaled by the chunk's share of
-   the frames, and its exemplars become candidates that stand for their whole cluster.
-3. *Weighted AP on the candidates:* each candidate ``k`` stands for ``w_k`` frames with mean
-   ``m_k``; its similarity row is ``s(k, e) = -w_k ||m_k - f_e||^2`` and its diagonal
-   ``p - w_k ||m_k - f_k||^2``. Up to a constant per row this is exactly the AP objective
-   (sum over the original frames of the similarity to their exemplar, plus ``p`` per
-   exemplar) restricted to candidate exemplars, so stage 3 approximates exact AP instead of
-   over-counting the candidates. Repeated while the candidates exceed ``max_exact``.
-
-Defaults (``python -m lipsync.bench keyshapes``): ``chunk_size=1000`` and
-``oversegment=0.25``; against exact AP on 4,000 GRID frames the staged path's NNLS error was
-within 4 % (preference factor 30: 0.386 vs 0.372, K 8 vs 9; factor 5: 0.260 vs 0.264,
-K 35 vs 32) at a quarter of the CPU time. Few exemplars are the *same* frames (2 of 9,
-8 of 32): on a continuum of mouth shapes many frames are equally good exemplars.
-Merging near-duplicates is off by default: at 0.1 x spread it removed only 8 % of the GRID
-frames.
-
-Non-convergence at any stage raises :class:`lipsync.errors.ConvergenceError` naming
-``damping`` and ``max_iter``.
+AP's non-convergence raises :class:`lipsync.errors.ConvergenceError` naming ``damping`` and
+``max_iter``.
 
 Key-shapes file (NPZ, :func:`save_keyshapes` / :func:`load_keyshapes`), K key-shapes:
 
@@ -62,21 +37,19 @@ bool and ``canonical`` (T, 478, 3), and ``time`` (T,), ``mouth_crop`` (T, 48, 96
 appearance features). Only valid frames are used; their features must be finite.
 """
 
+import inspect
 import json
 import os
-import threading
 import time as _time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from lipsync.errors import ConvergenceError, InputError
+from lipsync.affinity import median_similarity, select_exemplars
+from lipsync.errors import InputError
 from lipsync.features import FrameFeaturizer, mouth_opening, valid_mask
 from lipsync.nnls import nnls_weights
 from lipsync.tracking import load_frames
-
-PAIR_SAMPLE = 50_000
 
 
 # --------------------------------------------------------------------------- frame records
@@ -99,318 +72,6 @@ def _as_clips(frames):
     if not clips:
         raise InputError("no training clips given", "frames")
     return clips
-
-
-# --------------------------------------------------------------------------- AP core
-def _sqdist(A, B):
-    d = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * (A @ B.T)
-    np.maximum(d, 0.0, out=d)
-    return d
-
-
-def _ap_messages(S, damping, max_iter, convergence_iter):
-    """Run AP message passing on ``S`` (preferences on its diagonal); numba-compiled."""
-    global _AP_KERNEL
-    with _AP_LOCK:
-        if _AP_KERNEL is None:
-            import numba
-
-            _AP_KERNEL = numba.njit(cache=True, nogil=True)(_ap_kernel)
-    return _AP_KERNEL(S, damping, max_iter, convergence_iter)
-
-
-_AP_KERNEL = None
-_AP_LOCK = threading.Lock()
-
-
-def _ap_kernel(S, damping, max_iter, convergence_iter):
-    # The updates of sklearn.cluster.affinity_propagation (Frey & Dueck 2007), fused into two
-    # row-major passes per iteration (responsibilities with the column sums they feed, then
-    # availabilities) instead of about a dozen full-matrix temporaries; messages are stored
-    # in S's precision (float32 halves the memory traffic), sums are float64.
-    n = S.shape[0]
-    R = np.zeros_like(S)
-    A = np.zeros_like(S)
-    colsum = np.zeros(n)
-    history = np.zeros((n, convergence_iter), dtype=np.bool_)
-    keep = 1.0 - damping
-    for it in range(max_iter):
-        colsum[:] = 0.0
-        for i in range(n):
-            best = -np.inf
-            second = -np.inf
-            arg = 0
-            for k in range(n):
-                v = A[i, k] + S[i, k]
-                if v > best:
-                    second = best
-                    best = v
-                    arg = k
-                elif v > second:
-                    second = v
-            for k in range(n):
-                m = second if k == arg else best
-                r = damping * R[i, k] + keep * (S[i, k] - m)
-                R[i, k] = r
-                if i == k or r > 0.0:
-                    colsum[k] += r
-        for i in range(n):
-            for k in range(n):
-                r = R[i, k]
-                if i == k:
-                    a = colsum[k] - r
-                else:
-                    a = colsum[k] - (r if r > 0.0 else 0.0)
-                    if a > 0.0:
-                        a = 0.0
-                A[i, k] = damping * A[i, k] + keep * a
-        n_ex = 0
-        for k in range(n):
-            e = A[k, k] + R[k, k] > 0.0
-            history[k, it % convergence_iter] = e
-            n_ex += e
-        if it >= convergence_iter and n_ex > 0:
-            stable = True
-            for k in range(n):
-                s = 0
-                for j in range(convergence_iter):
-                    s += history[k, j]
-                if s != 0 and s != convergence_iter:
-                    stable = False
-                    break
-            if stable:
-                return history[:, it % convergence_iter].copy(), it + 1, True
-    return history[:, (max_iter - 1) % convergence_iter].copy(), max_iter, False
-
-
-def weighted_affinity_propagation(X, preference, weights=None, means=None, damping=0.9,
-                                  max_iter=1000, convergence_iter=15, random_state=0,
-                                  where="frames"):
-    """Affinity Propagation where point ``k`` stands for ``weights[k]`` frames around ``means[k]``.
-
-    With unit weights and ``means = X`` this is plain AP with similarity ``-||x_i - x_k||^2``
-    and gives the exemplars of :func:`sklearn.cluster.affinity_propagation` (same updates,
-    convergence test and final refinement; compiled with numba, messages in float32).
-
-    Parameters
-    ----------
-    X : (n, D) float
-        Candidate exemplars (real frames).
-    preference : float
-        Preference per exemplar (same units as the similarities, negative).
-    weights : (n,) float, optional
-        Frames each point stands for; default ones.
-    means : (n, D) float, optional
-        Mean of those frames; default ``X``.
-    damping, max_iter, convergence_iter, random_state
-        As in :class:`sklearn.cluster.AffinityPropagation`.
-    where : str
-        Named in the convergence error message.
-
-    Returns
-    -------
-    exemplars : (K,) int
-        Indices into ``X``, sorted.
-    labels : (n,) int
-        Exemplar number (0..K-1) of each point.
-    n_iter : int
-
-    Raises
-    ------
-    ConvergenceError
-        AP did not converge within ``max_iter`` iterations.
-    """
-    X = np.asarray(X, dtype=float)
-    n = len(X)
-    if n == 1:
-        return np.array([0]), np.array([0]), 0
-    means = X if means is None else np.asarray(means, dtype=float)
-    weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
-    S = -_sqdist(means, X)
-    S *= weights[:, None]
-    S.flat[:: n + 1] += preference
-    # Tiny seeded noise breaks ties between equally good exemplars, as sklearn does.
-    rng = np.random.default_rng(random_state)
-    eps = np.finfo(np.float32).eps
-    S += (eps * S + np.finfo(np.float32).tiny * 100) * rng.standard_normal((n, n))
-    exemplar, n_iter, converged = _ap_messages(S.astype(np.float32), damping, max_iter,
-                                               convergence_iter)
-    centers = np.flatnonzero(exemplar)
-    if not converged or centers.size == 0:
-        raise ConvergenceError(
-            f"Affinity propagation did not converge on {where} ({n} points) within "
-            f"max_iter={max_iter} iterations at damping={damping}: raise `damping` "
-            f"(e.g. to 0.95, must stay < 1) or `max_iter`")
-    # sklearn's refinement: each cluster's exemplar becomes the member with the best
-    # total similarity from the cluster's members, then points are reassigned.
-    c = np.argmax(S[:, centers], axis=1)
-    c[centers] = np.arange(centers.size)
-    for k in range(centers.size):
-        members = np.flatnonzero(c == k)
-        centers[k] = members[np.argmax(S[np.ix_(members, members)].sum(axis=0))]
-    c = np.argmax(S[:, centers], axis=1)
-    c[centers] = np.arange(centers.size)
-    labels = centers[c]
-    centers = np.unique(labels)
-    return centers, np.searchsorted(centers, labels), int(n_iter)
-
-
-def median_similarity(X, random_state=0, n_pairs=PAIR_SAMPLE):
-    """Median of ``-||x_i - x_j||^2`` over pairs ``i != j`` (a seeded sample of pairs if many).
-
-    Parameters
-    ----------
-    X : (N, D) float
-
-    Returns
-    -------
-    float
-    """
-    n = len(X)
-    if n * (n - 1) // 2 <= n_pairs:
-        i, j = np.triu_indices(n, 1)
-    else:
-        rng = np.random.default_rng(random_state)
-        i = rng.integers(0, n, n_pairs)
-        j = (i + rng.integers(1, n, n_pairs)) % n
-    d = np.concatenate([((X[a] - X[b]) ** 2).sum(1)
-                        for a, b in zip(np.array_split(i, 1 + len(i) // 5000),
-                                        np.array_split(j, 1 + len(j) // 5000))])
-    return -float(np.median(d))
-
-
-def merge_consecutive(X, groups, threshold):
-    """Merge runs of near-identical consecutive frames of the same clip.
-
-    Parameters
-    ----------
-    X : (N, D) float
-        Features in temporal order within each group.
-    groups : (N,) int
-        Clip number of each frame; a run never crosses clips.
-    threshold : float
-        A frame joins the current run if within ``threshold`` (feature units) of the run's
-        first frame; 0 merges only exact duplicates.
-
-    Returns
-    -------
-    unit : (N,) int
-        Run number of each frame (0..U-1, runs in order).
-    """
-    n = len(X)
-    unit = np.zeros(n, dtype=int)
-    u, start = 0, 0
-    t2 = threshold * threshold
-    for j in range(1, n):
-        if groups[j] != groups[start] or ((X[j] - X[start]) ** 2).sum() > t2:
-            u += 1
-            start = j
-        unit[j] = u
-    return unit
-
-
-def _aggregate(X, members_of, weights=None):
-    """Weight and mean of each unit's frames (``members_of``: unit number of each frame)."""
-    n_units = int(members_of.max()) + 1
-    w = np.ones(len(X)) if weights is None else weights
-    weight = np.bincount(members_of, weights=w, minlength=n_units)
-    mean = np.zeros((n_units, X.shape[1]))
-    np.add.at(mean, members_of, X * w[:, None])
-    return weight, mean / weight[:, None]
-
-
-def select_exemplars(X, groups=None, preference=None, damping=0.9, max_iter=1000,
-                     convergence_iter=15, max_exact=2000, chunk_size=1000, dedup_threshold=0.0,
-                     oversegment=0.25, n_jobs=2, random_state=0):
-    """Exemplar frames of ``X`` by Affinity Propagation, exact or staged (module docstring).
-
-    Parameters
-    ----------
-    X : (N, D) float
-        Finite features, frames of each clip consecutive and in time order.
-    groups : (N,) int, optional
-        Clip number of each frame (for merging consecutive duplicates); default one clip.
-    preference : float, optional
-        Absolute preference; default the median similarity.
-    damping, max_iter, convergence_iter, random_state
-        As in :class:`sklearn.cluster.AffinityPropagation`.
-    max_exact : int
-        Run dense AP directly when there are at most this many units.
-    chunk_size : int
-        Units per chunk in the staged path.
-    dedup_threshold : float
-        Merge consecutive frames closer than this times the feature spread; 0 disables.
-    oversegment : float
-        Chunk preferences are ``preference * chunk share * oversegment``: below 1, chunks
-        find more (smaller) clusters than exact AP would, so that no real cluster is lost
-        by being merged with a neighbour inside a chunk before the final stage.
-    n_jobs : int
-        Chunks run in this many threads (results do not depend on it).
-
-    Returns
-    -------
-    exemplars : (K,) int
-        Frame indices into ``X``, sorted.
-    labels : (N,) int
-        Nearest exemplar (0..K-1) of every frame.
-    stats : dict
-        ``method``, ``n_units``, ``n_chunks``, ``n_candidates``, ``n_iter`` (per stage),
-        ``preference``.
-    """
-    X = np.asarray(X, dtype=float)
-    n = len(X)
-    groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
-    if preference is None:
-        preference = median_similarity(X, random_state)
-    spread = np.sqrt(((X - X.mean(0)) ** 2).sum(1).mean())
-    kw = dict(damping=damping, max_iter=max_iter, convergence_iter=convergence_iter,
-              random_state=random_state)
-    if dedup_threshold > 0:
-        unit = merge_consecutive(X, groups, dedup_threshold * spread)
-    else:
-        unit = np.arange(n)
-    weight, mean = _aggregate(X, unit)
-    # Representative of each unit: its frame nearest the unit mean (a real frame).
-    d = ((X - mean[unit]) ** 2).sum(1)
-    order = np.lexsort((d, unit))
-    first = np.r_[True, unit[order][1:] != unit[order][:-1]]
-    rep = order[first]
-    stats = {"n_frames": n, "n_units": len(rep), "preference": float(preference),
-             "n_iter": [], "n_chunks": [], "n_candidates": []}
-    cand, cw, cm = rep, weight, mean  # candidate frame ids, their weights and means
-    rng = np.random.default_rng(random_state)
-    while len(cand) > max_exact:
-        perm = rng.permutation(len(cand))
-        n_chunks = int(np.ceil(len(cand) / chunk_size))
-        chunks = np.array_split(perm, n_chunks)
-
-        def run_chunk(c, idx=None):
-            idx = chunks[c]
-            share = cw[idx].sum() / cw.sum()
-            ex, lab, it = weighted_affinity_propagation(
-                X[cand[idx]], preference * share * oversegment, cw[idx], cm[idx],
-                where=f"chunk {c + 1}/{n_chunks}", **kw)
-            w, m = _aggregate(cm[idx], lab, cw[idx])
-            return cand[idx][ex], w, m, it
-
-        # Chunks are independent (the AP kernel releases the GIL); results keep chunk order.
-        with ThreadPoolExecutor(max_workers=max(1, min(n_jobs, n_chunks))) as pool:
-            parts = list(pool.map(run_chunk, range(n_chunks)))
-        cand = np.concatenate([p[0] for p in parts])
-        cw = np.concatenate([p[1] for p in parts])
-        cm = np.concatenate([p[2] for p in parts])
-        stats["n_iter"].extend(p[3] for p in parts)
-        stats["n_chunks"].append(n_chunks)
-        stats["n_candidates"].append(len(cand))
-    ex, _, it = weighted_affinity_propagation(X[cand], preference, cw, cm,
-                                              where="the exemplar candidates"
-                                              if stats["n_chunks"] else "all frames", **kw)
-    stats["n_iter"].append(it)
-    stats["method"] = "staged" if stats["n_chunks"] else ("merged" if len(rep) < n else "exact")
-    exemplars = np.sort(cand[ex])
-    labels = np.argmin(_sqdist(X, X[exemplars]), axis=1)
-    labels[exemplars] = np.arange(len(exemplars))
-    return exemplars, labels, stats
 
 
 # --------------------------------------------------------------------------- estimator
@@ -438,7 +99,7 @@ class KeyShapes:
     damping, max_iter, convergence_iter
         AP settings (sklearn's default damping 0.5 does not converge on frames).
     max_exact, chunk_size, dedup_threshold, oversegment
-        Scale settings, see :func:`select_exemplars`.
+        Scale settings, see :func:`lipsync.affinity.select_exemplars`.
     n_jobs : int, optional
         Threads for the chunks; default the number of CPUs (results do not depend on it).
     random_state : int
@@ -602,17 +263,75 @@ class KeyShapes:
         """
         return self.featurizer_.transform(frames, clip)
 
-    def get_params(self):
-        """The hyperparameters (constructor arguments) as a dict."""
-        return {k: getattr(self, k) for k in (
-            "features", "n_components", "appearance_weight", "preference", "preference_factor",
-            "damping", "max_iter", "convergence_iter", "max_exact", "chunk_size",
-            "dedup_threshold", "oversegment", "n_jobs", "random_state")}
+    @classmethod
+    def _param_names(cls):
+        return [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+
+    def get_params(self, deep=True):
+        """The hyperparameters (the constructor's arguments) as a dict.
+
+        Parameters
+        ----------
+        deep : bool
+            Accepted for scikit-learn compatibility; no parameter is an estimator.
+        """
+        return {k: getattr(self, k) for k in self._param_names()}
+
+    def set_params(self, **params):
+        """Set hyperparameters by name (as the constructor takes them); returns ``self``.
+
+        Raises
+        ------
+        InputError
+            A name that is not a constructor argument.
+        """
+        unknown = sorted(set(params) - set(self._param_names()))
+        if unknown:
+            raise InputError(f"unknown KeyShapes parameters {unknown}; valid: {self._param_names()}",
+                             "config")
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
 
 
 def identify_keyshapes(frames, **config):
     """Fit :class:`KeyShapes` with ``config`` (its parameters) on ``frames``; return it."""
     return KeyShapes(**config).fit(frames)
+
+
+#: The key-shapes file's arrays (module docstring) and the fitted attributes they hold, in file
+#: order, with the type an attribute has ("array", "str" array, "int" array or scalar, "float"
+#: scalar). The featurizer (``transform_*``), ``stats_`` (in ``params``) and ``n_keyshapes_``
+#: (the number of rows) are stored beside them; the training features are not.
+FILE_FIELDS = (
+    ("features", "keyshapes_", "array"),
+    ("clip", "clip_", "str"),
+    ("frame", "frame_", "int"),
+    ("time", "time_", "array"),
+    ("canonical", "canonical_", "array"),
+    ("mouth_crop", "mouth_crop_", "array"),
+    ("crop_center", "crop_center_", "array"),
+    ("crop_pixel_size", "crop_pixel_size_", "array"),
+    ("cluster_size", "cluster_size_", "array"),
+    ("mouth_opening", "mouth_opening_", "array"),
+    ("neutral_index", "neutral_index_", "int"),
+    ("feature_mean", "feature_mean_", "array"),
+    ("feature_spread", "feature_spread_", "float"),
+    ("preference", "preference_", "float"),
+)
+
+
+def _to_file(value, kind):
+    value = np.asarray(value)
+    return value.astype(str) if kind == "str" else value
+
+
+def _from_file(a, kind):
+    if kind == "int":
+        return int(a) if a.ndim == 0 else a.astype(int)
+    if kind == "float":
+        return float(a)
+    return a
 
 
 def save_keyshapes(path, keyshapes):
@@ -621,13 +340,8 @@ def save_keyshapes(path, keyshapes):
 
     ks = keyshapes
     meta = {"params": ks.get_params(), "stats": ks.stats_}
-    save_npz(path, features=ks.keyshapes_, clip=ks.clip_.astype(str), frame=ks.frame_,
-             time=ks.time_, canonical=ks.canonical_, mouth_crop=ks.mouth_crop_,
-             crop_center=ks.crop_center_, crop_pixel_size=ks.crop_pixel_size_,
-             cluster_size=ks.cluster_size_, mouth_opening=ks.mouth_opening_,
-             neutral_index=np.asarray(ks.neutral_index_), feature_mean=ks.feature_mean_,
-             feature_spread=np.asarray(ks.feature_spread_), preference=np.asarray(ks.preference_),
-             params=np.asarray(json.dumps(meta, default=_jsonable)),
+    arrays = {key: _to_file(getattr(ks, attr), kind) for key, attr, kind in FILE_FIELDS}
+    save_npz(path, **arrays, params=np.asarray(json.dumps(meta, default=_jsonable)),
              **ks.featurizer_.to_arrays())
 
 
@@ -646,20 +360,8 @@ def load_keyshapes(path):
         meta = json.loads(str(a["params"]))
         ks = KeyShapes(**meta["params"])
         ks.featurizer_ = FrameFeaturizer.from_arrays(a)
-        ks.keyshapes_ = a["features"]
-        ks.clip_ = a["clip"]
-        ks.frame_ = a["frame"].astype(int)
-        ks.time_ = a["time"]
-        ks.canonical_ = a["canonical"]
-        ks.mouth_crop_ = a["mouth_crop"]
-        ks.crop_center_ = a["crop_center"]
-        ks.crop_pixel_size_ = a["crop_pixel_size"]
-        ks.cluster_size_ = a["cluster_size"]
-        ks.mouth_opening_ = a["mouth_opening"]
-        ks.neutral_index_ = int(a["neutral_index"])
-        ks.feature_mean_ = a["feature_mean"]
-        ks.feature_spread_ = float(a["feature_spread"])
-        ks.preference_ = float(a["preference"])
+        for key, attr, kind in FILE_FIELDS:
+            setattr(ks, attr, _from_file(a[key], kind))
         ks.stats_ = meta["stats"]
         ks.n_keyshapes_ = len(ks.keyshapes_)
     except (OSError, ValueError, KeyError) as exc:

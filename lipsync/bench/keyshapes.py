@@ -3,7 +3,7 @@
 Sections (each in the JSON under ``results/bench/keyshapes.json``):
 
 ``scale``
-    :func:`lipsync.keyshapes.select_exemplars` with the default settings on N = 15,000 and
+    :func:`lipsync.affinity.select_exemplars` with the default settings on N = 15,000 and
     36,000 frames: the real GRID landmark features, repeated with small Gaussian noise
     (1 % of the feature spread) up to N. Each size runs in a fresh process: wall time, CPU
     time, peak RSS (``ru_maxrss``), K, and the NNLS time per frame.
@@ -64,7 +64,7 @@ def _scaled(X, groups, n, rng):
 
 
 def _run_scale(queue, frames_dir, n, config):
-    from lipsync.keyshapes import median_similarity, select_exemplars
+    from lipsync.affinity import median_similarity, select_exemplars
     from lipsync.nnls import nnls_weights
 
     X, groups = _landmark_features(_grid_files(frames_dir))
@@ -109,7 +109,7 @@ def _relerr(X, S, spread):
 
 def quality_section(frames_dir, subset, config, factors=(30.0, 5.0), chunk_sizes=(1000, 2000)):
     """Exact AP against the staged path (and staged with merged duplicates) on a subset."""
-    from lipsync.keyshapes import median_similarity, select_exemplars
+    from lipsync.affinity import median_similarity, select_exemplars
 
     X, groups = _landmark_features(_grid_files(frames_dir))
     rng = np.random.default_rng(1)
