@@ -2,7 +2,7 @@
 
 Snakemake reruns a job when its parameters change but does not look into the Python
 modules a script imports. Rules therefore pass :func:`source_hash` of the modules they
-run as a parameter, so that editing e.g. ``lipsync/meshik.py`` reruns exactly the rules
+run as a parameter, so that editing e.g. ``lipsync/meshik/energy.py`` reruns exactly the rules
 that use it.
 """
 

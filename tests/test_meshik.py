@@ -1,12 +1,13 @@
-"""Tests for lipsync.deformation and lipsync.meshik (synthetic meshes and the ICT-FaceKit head)."""
+"""Tests for lipsync.meshik.deformation and lipsync.meshik.energy (synthetic meshes and the ICT-FaceKit head)."""
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from lipsync import deformation as dg
 from lipsync.errors import ConvergenceError, InputError
-from lipsync.meshik import MeshIK, _bfgs
+from lipsync.meshik import MeshIK
+from lipsync.meshik import deformation as dg
+from lipsync.meshik.energy import _bfgs
 
 
 # -- synthetic meshes ---------------------------------------------------------------------

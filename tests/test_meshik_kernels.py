@@ -1,11 +1,11 @@
-"""Tests for lipsync.meshik_kernels and MeshIK's fused evaluation (energy, gradient) on small meshes."""
+"""Tests for lipsync.meshik.kernels and MeshIK's fused evaluation (energy, gradient) on small meshes."""
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from lipsync import deformation as dg
-from lipsync import meshik_kernels as kern
+from lipsync.meshik import deformation as dg
+from lipsync.meshik import kernels as kern
 from lipsync.meshik import MeshIK
 from test_meshik import grid, random_rotations
 

@@ -1,4 +1,4 @@
-"""Tests for lipsync.sparse_cholesky: factor and solves against scipy on mesh-like SPD matrices."""
+"""Tests for lipsync.meshik.sparse_cholesky: factor and solves against scipy on mesh-like SPD matrices."""
 
 from concurrent.futures import ThreadPoolExecutor
 
@@ -9,7 +9,7 @@ import scipy.sparse.linalg as sla
 from numpy.testing import assert_allclose
 
 from lipsync.errors import InputError
-from lipsync.sparse_cholesky import SparseCholesky, nested_dissection
+from lipsync.meshik.sparse_cholesky import SparseCholesky, nested_dissection
 
 
 def grid_laplacian(nx=30, ny=20, shift=1e-2, seed=0):

@@ -100,7 +100,7 @@ def test_snapshot_package_comes_first_on_the_path(pipeline_run):
 
 
 def test_editing_meshik_reruns_the_rules_that_use_it(pipeline_run):
-    meshik = pipeline_run.src / "lipsync" / "meshik.py"
+    meshik = pipeline_run.src / "lipsync" / "meshik" / "energy.py"
     with restored(meshik):
         meshik.write_text(meshik.read_text() + "\n# an edit\n")
         counts, out = _dry(pipeline_run)

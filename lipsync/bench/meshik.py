@@ -117,8 +117,8 @@ def _profile(fn, top=10):
 
 def _solver_counts(fn):
     """Run fn counting half-solve columns, Schur complements, energy and gradient evaluations."""
-    from lipsync import meshik
-    from lipsync.sparse_cholesky import SparseCholesky
+    from lipsync.meshik import energy as meshik
+    from lipsync.meshik.sparse_cholesky import SparseCholesky
 
     counts = {"half_solve_columns": 0, "schur_complements": 0, "evaluations": 0, "gradient_evaluations": 0}
     originals = SparseCholesky.lower_rows, meshik.MeshIK._hessian, meshik.MeshIK._energies, meshik.MeshIK._gradients

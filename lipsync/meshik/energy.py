@@ -5,7 +5,7 @@
 - :meth:`MeshIK.blend` -- weights (T, K) to meshes (T, n, 3): per triangle the nonlinear blend
   ``M(w) = exp(sum_k w_k log R_k) sum_k w_k S_k`` of the examples' polar-decomposed deformation
   gradients, then one Poisson solve ``x = argmin sum_t a_t ||D_t(x) - M_t(w) B_t||^2`` with the
-  anchor vertices fixed (``a_t`` rest areas, ``D_t`` see :mod:`lipsync.deformation`);
+  anchor vertices fixed (``a_t`` rest areas, ``D_t`` see :mod:`lipsync.meshik.deformation`);
 - :meth:`MeshIK.solve` -- MeshIK proper: control vertex targets (T, c, 3) to weights and meshes,
   minimising the same energy over ``w`` and ``x`` with the control vertices held exactly at
   their targets (hard constraints, by elimination), by Gauss-Newton on ``w`` with the K x K
@@ -25,16 +25,16 @@ deformed ("active") triangles. (On the ICT head the examples really deform most 
 tolerance buys little and is not used.)
 
 Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass of
-:func:`lipsync.meshik_kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
-side), one Poisson solve of 3 columns (:class:`lipsync.sparse_cholesky.SparseCholesky`: on the
+:func:`lipsync.meshik.kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
+side), one Poisson solve of 3 columns (:class:`lipsync.meshik.sparse_cholesky.SparseCholesky`: on the
 ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
-pass of :func:`lipsync.meshik_kernels.residual` (the blend again, energy and gradient from the
+pass of :func:`lipsync.meshik.kernels.residual` (the blend again, energy and gradient from the
 per-triangle residual; the sums over the examples are matrix products per block of triangles;
 on the ICT head the two passes take about 3.2 ms a frame at 16 frames a call, 4.6 ms at 8). A
 Gauss-Newton iteration needs one evaluation. The energy alone needs only the first pass and
 the first half of the solve (:meth:`MeshIK._energies`), so of a new frame's two candidate
 starts only the better one is evaluated in full. A Schur complement needs one pass of
-:func:`lipsync.meshik_kernels.schur_terms` and a lower-triangular solve of 3K columns (its
+:func:`lipsync.meshik.kernels.schur_terms` and a lower-triangular solve of 3K columns (its
 projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` with
 ``sequence=True`` (default) treats the frames as a clip: each frame starts from the better of
 ``w0`` and the previous frame's solution moved as ``w0`` moved between the two frames (a
@@ -60,10 +60,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from lipsync import deformation as dg
-from lipsync import meshik_kernels as kern
+from lipsync.meshik import deformation as dg
+from lipsync.meshik import kernels as kern
 from lipsync.errors import ConvergenceError, InputError
-from lipsync.sparse_cholesky import COLUMN_BLOCK, SparseCholesky
+from lipsync.meshik.sparse_cholesky import COLUMN_BLOCK, SparseCholesky
 
 # numba probes TBB first and warns that this machine's TBB is too old, then uses OpenMP
 warnings.filterwarnings("ignore", message="The TBB threading layer requires")

@@ -1,4 +1,4 @@
-"""numba kernels of :mod:`lipsync.meshik`: the per-triangle nonlinear blend and its derivatives.
+"""numba kernels of :mod:`lipsync.meshik.energy`: the per-triangle nonlinear blend and its derivatives.
 
 Layouts. ``W (T, K)`` weights of T frames. The active triangles are taken in blocks of
 :data:`TRIANGLE_BLOCK`; the per-triangle arrays (``tri``, ``coef``, ``g``, ``area``) are
