@@ -3,7 +3,7 @@
 The run works on a snapshot of the workflow and of the ``lipsync`` package copied into the
 test's temporary folder (``<tmp>/src``; Snakemake runs with ``PYTHONPATH=<tmp>/src``, which
 comes before the editable install's path entry): the code hashes the rules carry
-(``lipsync.provenance.source_hash``) then stay put while the tree is edited during the test
+(``lipsync.provenance.code_hash``) then stay put while the tree is edited during the test
 session, and the rerun tests can edit a library module without touching the repository.
 
 Import the fixture in a test file with ``from pipeline_fixture import pipeline_run  # noqa: F401``.

@@ -9,6 +9,7 @@ import ast
 import os
 import re
 import shutil
+import textwrap
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -174,20 +175,24 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
 # ------------------------------------------------------------------ code hashes
 
 
-def _rules_and_scripts():
-    """rule name -> (script file, RULE_MODULES key its code param hashes), from the .smk files.
-
-    Rules defined per batch (``rule:`` with ``name: f"<kind>_{...}"``) are listed by kind.
-    """
-    rules = {}
+def _rule_blocks():
+    """(rule name, .smk text of its block) of every rule; rules defined per batch (``rule:``
+    with ``name: f"<kind>_{...}"``) by kind."""
     for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
         for block in re.split(r"^\s*rule\b", smk.read_text(), flags=re.M)[1:]:
             header = block.split(":", 1)[0].strip()
-            name = header or re.search(r'name:\s*\n\s*f"([a-z_]+?)_\{', block).group(1)
-            script = re.search(r'script:\s*\n\s*"([^"]+)"', block)
-            code = re.search(r'code=code_hash\("(\w+)"\)', block)
-            if script:
-                rules[name] = ((smk.parent / script.group(1)).resolve(), code.group(1) if code else None)
+            yield header or re.search(r'name:\s*\n\s*f"([a-z_]+?)_\{', block).group(1), block
+
+
+def _rules_and_scripts():
+    """rule name -> (script file, the script its code param hashes), from the .smk files."""
+    rules = {}
+    for name, block in _rule_blocks():
+        script = re.search(r'script:\s*\n\s*"([^"]+)"', block)
+        code = re.search(r'code=code_hash\("(\w+)"\)', block)
+        if script:
+            path = (REPO / "workflow" / "rules" / script.group(1)).resolve()
+            rules[name] = (path, code.group(1) if code else None)
     return rules
 
 
@@ -195,67 +200,15 @@ def test_rule_listing_sees_the_batch_rules():
     assert {"align_utterances", "animate", "preview", "crossmap", "report"} <= set(_rules_and_scripts())
 
 
-def _rule_modules():
-    text = (REPO / "workflow" / "rules" / "common.smk").read_text()
-    start = text.index("RULE_MODULES = {")
-    node = ast.parse(text[start:text.index("}\n", start) + 2]).body[0].value
-    return ast.literal_eval(node)
-
-
-def _lipsync_imports(path, top_level_only=False):
-    """lipsync modules a file imports: anywhere in it, or only at module level."""
-    tree = ast.parse(Path(path).read_text())
-    nodes = tree.body if top_level_only else ast.walk(tree)
-    names = set()
-    for node in nodes:
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "lipsync":
-            if node.module == "lipsync":
-                names |= {a.name for a in node.names}
-            else:
-                names.add(node.module.split(".")[1])
-        elif isinstance(node, ast.Import):
-            names |= {a.name.split(".")[1] for a in node.names if a.name.startswith("lipsync.")}
-    return names
-
-
-#: modules that do not shape any output: logging, errors, hashing, the version string
-NEUTRAL = {"runlog", "errors", "provenance", "__version__", "bench"}
-
-
-def _module_closure(modules):
-    """The modules and what they import at module level (always loaded with them), transitively.
-
-    Imports inside functions are left out: which of them a rule reaches depends on what it calls.
-    """
-    package = REPO / "lipsync"
-    todo, seen = list(modules), set()
-    while todo:
-        name = todo.pop()
-        if name in seen or name in NEUTRAL:
-            continue
-        seen.add(name)
-        path = package / f"{name}.py"
-        files = [path] if path.is_file() else sorted((package / name).rglob("*.py"))
-        for f in files:
-            todo += _lipsync_imports(f, top_level_only=True)
-    return seen
-
-
-def test_every_rule_has_a_code_hash():
-    rules = _rules_and_scripts()
-    modules = _rule_modules()
-    for rule, (script, key) in rules.items():
-        assert key in modules, f"rule {rule} has no code=code_hash(...) param"
-
-
-def test_code_hashes_cover_every_module_a_rule_runs():
-    rules = _rules_and_scripts()
-    modules = _rule_modules()
-    missing = {}
-    for rule, (script, key) in sorted(rules.items()):
-        # a listed module (e.g. one the script imports inside a function) brings its own imports
-        used = _module_closure(_lipsync_imports(script) | set(modules.get(key, ()))) - NEUTRAL
-        lack = used - set(modules.get(key, ()))
-        if lack:
-            missing[f"{rule} (RULE_MODULES[{key!r}])"] = sorted(lack)
-    assert not missing, "\n".join(f"{k}: add {', '.join(v)}" for k, v in missing.items())
+def test_every_rule_hashes_the_code_it_runs():
+    for rule, (script, hashed) in _rules_and_scripts().items():
+        assert hashed == script.stem, f"rule {rule}: code=code_hash({script.stem!r}) expected, got {hashed!r}"
+    # a run: block names the lipsync modules it imports
+    for rule, block in _rule_blocks():
+        if re.search(r"^\s*run:", block, flags=re.M):
+            body = textwrap.dedent(re.split(r"^\s*run:\s*\n", block, flags=re.M)[1])
+            imports = {n.module for n in ast.walk(ast.parse(body))
+                       if isinstance(n, ast.ImportFrom) and n.module.startswith("lipsync")}
+            named = re.search(r"code=modules_hash\(([^)]*)\)", block)
+            assert named, f"rule {rule} (run: block) has no code=modules_hash(...) param"
+            assert set(ast.literal_eval(f"[{named.group(1)}]")) == imports, rule

@@ -1,55 +1,38 @@
 # Shared definitions: the results folder, the training clips, code hashes.
 
+import functools
+import os
+
 import pandas as pd
 
+from lipsync import provenance
 from lipsync.batches import batch_items, batch_name
-from lipsync.provenance import source_hash
 from lipsync.sheets import TrainingClip, read_training_sheet
 
 RESULTS = config["results"]
 
-# The lipsync modules each rule runs; their source hash is a parameter of the rule,
-# so that a library change reruns exactly the rules that use it.
-RULE_MODULES = {
-    "demo": ("demo", "tts", "arpabet", "audio", "alignment", "atomic"),
-    "extract_frames": ("video", "tracking", "landmarks", "audio", "batches", "atomic"),
-    "align_phonemes": ("alignment", "arpabet", "audio", "batches", "atomic"),
-    "keyshapes": ("keyshapes", "affinity", "nnls", "tracking", "features", "blendfit", "nnls", "tracking", "contact_sheet", "landmarks", "atomic"),
-    "fit_weights": ("keyshapes", "affinity", "nnls", "tracking", "features", "blendfit", "nnls", "tracking", "landmarks", "batches", "atomic"),
-    "sculpt": (
-        "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
-        "landmarks", "keyshapes", "affinity", "nnls", "tracking", "features", "data", "batches", "atomic",
-    ),
-    "sculpt_request": (
-        "characters", "drafting", "mediapipe_mesh", "sculpt_request", "sculpts", "tracking", "meshes", "render",
-        "landmarks", "keyshapes", "affinity", "nnls", "tracking", "features", "data", "atomic",
-    ),
-    "crossmap": (
-        "crossmap", "sculpts", "meshik", "meshes", "blendfit", "nnls", "tracking", "landmarks",
-        "atomic",
-    ),
-    "phoneme_model": ("phonemes", "synthesis", "crossmap", "alignment", "arpabet", "data", "atomic"),
-    "align_utterances": ("utterances", "alignment", "arpabet", "audio", "tts", "sheets", "batches", "atomic"),
-    "animate": (
-        "synthesis", "phonemes", "alignment", "arpabet", "usd_export", "meshik", "weights_export", "crossmap", "sculpts", "meshes", "batches", "atomic",
-    ),
-    "preview": ("render", "preview", "video", "usd_export", "sculpts", "meshes", "batches", "atomic"),
-    "evaluate": (
-        "evaluation", "phonemes", "synthesis", "alignment", "arpabet", "landmarks", "crossmap", "sculpts",
-        "keyshapes", "affinity", "nnls", "tracking", "features", "meshik", "meshes",
-        "atomic",
-    ),
-    "report": ("report", "alignment", "arpabet", "batches", "atomic"),
-}
+# A rule's code hash is a parameter, so that a library change reruns exactly the rules that use
+# it: the hash of the lipsync modules its script imports, followed through the imports of those
+# modules, inside functions too (lipsync.provenance). Each is computed once a run: the rules
+# defined per batch ask for theirs once a batch.
+SCRIPTS = os.path.join(workflow.basedir, "workflow", "scripts")
+
+
+@functools.cache
+def code_hash(script):
+    """Code hash of the rule whose script is workflow/scripts/<script>.py."""
+    return provenance.code_hash(os.path.join(SCRIPTS, f"{script}.py"))
+
+
+@functools.cache
+def modules_hash(*modules):
+    """Code hash of a `run:` block that imports the given lipsync modules (dotted names)."""
+    return provenance.code_hash(*modules)
 
 
 # Inputs are named by path, never as rules.<name>.output: such a reference makes Snakemake
 # pull the producing rule into every run of the consumer (even under --allowed-rules, as the
 # rule-level tests use), and with thousands of inputs its bookkeeping grows quadratically.
-
-
-def code_hash(rule_name):
-    return source_hash(*RULE_MODULES[rule_name])
 
 
 def settings(section):

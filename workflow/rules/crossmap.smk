@@ -27,7 +27,7 @@ rule crossmap_table:
     output:
         expand(f"{RESULTS}/crossmap/{{{{character}}}}/{{clip}}.tsv", clip=CLIPS),
     params:
-        code=code_hash("crossmap"),
+        code=code_hash("crossmap_table"),
         clips=CLIPS,
     log:
         f"{RESULTS}/logs/crossmap_table/{{character}}.log",

@@ -28,7 +28,7 @@ rule demo_corpus:
     cache: True
     params:
         n_sentences=config["demo"]["sentences"],
-        code=code_hash("demo"),
+        code=code_hash("demo_corpus"),
     log:
         f"{RESULTS}/logs/demo_corpus.log",
     script:

@@ -30,7 +30,7 @@ rule choose_lambda:
     cache: True
     params:
         character="{character}",  # see phoneme_model
-        code=code_hash("phoneme_model"),
+        code=code_hash("choose_lambda"),
         synthesis=settings("synthesis"),
         clips=CLIPS,
     log:

@@ -125,6 +125,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 sources_manifest(_batch),
             params:
                 sources=_sources,
+                code=modules_hash("lipsync.batches"),
             localrule: True
             log:
                 f"{RESULTS}/logs/sources/{_batch}.log",
