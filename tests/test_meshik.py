@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose
 from lipsync.errors import ConvergenceError, InputError
 from lipsync.meshik import MeshIK
 from lipsync.meshik import deformation as dg
-from lipsync.meshik.energy import _bfgs
+from lipsync.meshik.gauss_newton import bfgs_update
 
 
 # -- synthetic meshes ---------------------------------------------------------------------
@@ -316,7 +316,7 @@ def test_bfgs_update_satisfies_secant_equation_and_skips_negative_curvature():
     M = rng.normal(size=(3, 5, 5))
     y = np.einsum("tkl,tl->tk", M @ M.transpose(0, 2, 1) + np.eye(5), s)  # s . y > 0
     y[2] = -s[2]  # negative curvature: no update
-    Hn = _bfgs(H, s, y)
+    Hn = bfgs_update(H, s, y)
     assert_allclose(np.einsum("tkl,tl->tk", Hn[:2], s[:2]), y[:2], rtol=1e-10, atol=1e-10)
     assert_allclose(Hn, Hn.transpose(0, 2, 1), atol=1e-12)
     assert np.all(np.linalg.eigvalsh(Hn[:2]) > 0)  # stays positive definite

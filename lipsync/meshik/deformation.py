@@ -64,7 +64,17 @@ def triangle_frames(V, F):
 
 
 def gradient_coefficients(Einv):
-    """Per-triangle weights of ``D[:, j] = sum_l g[t, j, l] x[F[t, l]]``, shape (m, 2, 3)."""
+    """Per-triangle weights of ``D[:, j] = sum_l g[t, j, l] x[F[t, l]]``.
+
+    Parameters
+    ----------
+    Einv : (m, 2, 2) float
+        Inverse of each triangle's two rest edges in its frame (:func:`triangle_frames`).
+
+    Returns
+    -------
+    g : (m, 2, 3) float
+    """
     g = np.empty((len(Einv), 2, 3))
     g[:, :, 0] = -(Einv[:, 0, :] + Einv[:, 1, :])
     g[:, :, 1] = Einv[:, 0, :]
@@ -73,7 +83,17 @@ def gradient_coefficients(Einv):
 
 
 def gradient_operator(F, g, n):
-    """Sparse ``G`` of shape (2m, n): row ``2t + j`` gives column j of ``D_t`` per coordinate."""
+    """Sparse ``G`` of shape (2m, n): row ``2t + j`` gives column j of ``D_t`` per coordinate.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+        Triangles.
+    g : (m, 2, 3) float
+        From :func:`gradient_coefficients`.
+    n : int
+        Number of vertices.
+    """
     m = len(F)
     rows = np.repeat(np.arange(2 * m), 3)
     cols = np.repeat(F, 2, axis=0).ravel()
@@ -81,7 +101,17 @@ def gradient_operator(F, g, n):
 
 
 def deformation_gradients(G, x, B=None):
-    """Deformation gradients of ``x (n,3)``: ``(m,3,2)`` in-plane, or ``(m,3,3)`` given ``B``."""
+    """Deformation gradients of ``x (n, 3)``: ``(m, 3, 2)`` in-plane, or ``(m, 3, 3)`` given ``B``.
+
+    Parameters
+    ----------
+    G : (2m, n) sparse
+        From :func:`gradient_operator`.
+    x : (n, 3) float
+        Deformed vertices.
+    B : (m, 3, 2) float, optional
+        Each triangle's in-plane frame (:func:`triangle_frames`).
+    """
     D = (G @ x).reshape(-1, 2, 3).transpose(0, 2, 1)
     return D if B is None else D @ B.transpose(0, 2, 1)
 

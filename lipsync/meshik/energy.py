@@ -24,16 +24,17 @@ deformed ("active") triangles. (On the ICT head the examples really deform most 
 40,676 of 52,220 triangles at 1e-9, still 38,113 at 1e-4 and 31,661 at 1e-2, so a looser
 tolerance buys little and is not used.)
 
-Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass of
-:func:`lipsync.meshik.kernels.blend_rhs` over the active triangles (blend, Rodrigues, right-hand
-side), one Poisson solve of 3 columns (:class:`lipsync.meshik.sparse_cholesky.SparseCholesky`: on the
-ICT head ~0.75 ms a column when 24 columns are solved together, ~0.55 ms from 48 on) and one
-pass of :func:`lipsync.meshik.kernels.residual` (the blend again, energy and gradient from the
-per-triangle residual; the sums over the examples are matrix products per block of triangles;
-on the ICT head the two passes take about 3.2 ms a frame at 16 frames a call, 4.6 ms at 8). A
-Gauss-Newton iteration needs one evaluation. The energy alone needs only the first pass and
-the first half of the solve (:meth:`MeshIK._energies`), so of a new frame's two candidate
-starts only the better one is evaluated in full. A Schur complement needs one pass of
+Speed. Each evaluation of a frame (energy, exact gradient and mesh at some ``w``) is one pass
+of :func:`lipsync.meshik.kernels.blend_rhs` over the active triangles (blend, Rodrigues,
+right-hand side), one Poisson solve of 3 columns
+(:class:`lipsync.meshik.sparse_cholesky.SparseCholesky`, cheaper a column when many columns are
+solved together) and one pass of :func:`lipsync.meshik.kernels.residual` (the blend again,
+energy and gradient from the per-triangle residual; the sums over the examples are matrix
+products per block of triangles, cheaper a frame when more frames share a call). ``python -m
+lipsync.bench meshik`` records what each costs on the ICT head. A Gauss-Newton iteration needs
+one evaluation. The energy alone needs only the first pass and the first half of the solve
+(:meth:`MeshIK._energies`), so of a new frame's two candidate starts only the better one is
+evaluated in full. A Schur complement needs one pass of
 :func:`lipsync.meshik.kernels.schur_terms` and a lower-triangular solve of 3K columns (its
 projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` with
 ``sequence=True`` (default) treats the frames as a clip: each frame starts from the better of
@@ -41,15 +42,14 @@ projection term is the Gram matrix of that half solve). :meth:`MeshIK.solve` wit
 first-order prediction: on the ICT bench 2.2x closer to the solution than the previous solution
 or ``w0`` at the median; ``w0`` stays a candidate because the energy of real heads has several
 minima) and reuses the previous frame's model, which BFGS updates keep close to the true
-Hessian, so few Schur complements are computed. The chunks (blend) or lanes (solve) are shared
-out over ``threads`` threads: the kernels, the solves and the BLAS products run without the
-GIL. On this 2-core machine two threads gave 1.8x one thread for the blend and 1.0-2.0x for
-MeshIK (the hypervisor's CPU steal varies: measured up to a third of the two cores while both
-ran). Per-frame vertex arrays are vertex-major ``(n, 3, T)``, the solver's right-hand-side
-layout. Large work arrays are kept per thread and reused (fresh ones cost page faults), so one
-MeshIK must not run two calls at once in one thread (it never does by itself); BLAS runs on one
-thread during :meth:`MeshIK.blend` and :meth:`MeshIK.solve` (process-wide setting, restored
-after the call).
+Hessian, so few Schur complements are computed (the iteration over lanes of frames:
+:mod:`lipsync.meshik.gauss_newton`). The chunks (blend) or lanes (solve) are shared out over
+``threads`` threads: the kernels, the solves and the BLAS products run without the GIL (the
+bench records the rates with one and two threads). Per-frame vertex arrays are vertex-major
+``(n, 3, T)``, the solver's right-hand-side layout. Large work arrays are kept per thread and
+reused (fresh ones cost page faults), so one MeshIK must not run two calls at once in one
+thread (it never does by itself); BLAS runs on one thread during :meth:`MeshIK.blend` and
+:meth:`MeshIK.solve` (process-wide setting, restored after the call).
 """
 
 import contextlib
@@ -60,24 +60,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from lipsync.errors import ConvergenceError, InputError
 from lipsync.meshik import deformation as dg
 from lipsync.meshik import kernels as kern
-from lipsync.errors import ConvergenceError, InputError
+from lipsync.meshik.gauss_newton import solve_lanes
 from lipsync.meshik.sparse_cholesky import COLUMN_BLOCK, SparseCholesky
 
-# numba probes TBB first and warns that this machine's TBB is too old, then uses OpenMP
+# numba probes TBB first and warns where the installed TBB is too old, then uses OpenMP
 warnings.filterwarnings("ignore", message="The TBB threading layer requires")
-
-
-def _bfgs(H, s, y):
-    """BFGS update of models H (t, K, K) with steps s (t, K) and gradient changes y (t, K)."""
-    Hs = np.einsum("tkl,tl->tk", H, s)
-    sHs = np.einsum("tk,tk->t", s, Hs)
-    sy = np.einsum("tk,tk->t", s, y)
-    ok = (sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)) & (sHs > 0)
-    safe = lambda v: np.where(ok, v, 1.0)[:, None, None]  # noqa: E731
-    upd = y[:, :, None] * y[:, None, :] / safe(sy) - Hs[:, :, None] * Hs[:, None, :] / safe(sHs)
-    return H + np.where(ok[:, None, None], upd, 0.0)
 
 
 class MeshIKResult:
@@ -120,18 +110,13 @@ class _System:
         self.factor = SparseCholesky(Lr[:, self.free])
 
 
-#: A frame also stops when its next (model) step is below this fraction of ``tol``. (The model's
-#: step estimates the distance to the minimum but underestimates it where the convergence is
-#: linear: at 1 the weights ended up to 1.02 tol from a tight reference, at 0.5 within tol.)
-PREDICTED_STOP = 0.5
-
 _BLAS = []
 
 
 def _single_threaded_blas():
     """Context: BLAS on one thread. Its matrix products here are thin (K = 15 inner) and
-    memory-bound; two BLAS threads on the shared 2-core machine (beside the worker thread of
-    :meth:`MeshIK.blend`) were 2-6x slower than one."""
+    memory-bound; more BLAS threads, beside the worker threads of :meth:`MeshIK.blend` and
+    :meth:`MeshIK.solve`, were slower than one."""
     if not _BLAS:
         try:  # installed with scikit-learn (uv.lock); without it BLAS keeps its threads
             from threadpoolctl import ThreadpoolController
@@ -312,11 +297,11 @@ class MeshIK:
     def _poisson(self, system, rhs, fixed_pos, x=None):
         """Solve the system for frames: rhs (n, 3, T), fixed_pos (|C|, 3, T) -> x (n, 3, T)."""
         T = rhs.shape[2]
-        n, nf, nc = self.n_vertices, len(system.free), len(system.fixed)
+        n, n_free, n_fixed = self.n_vertices, len(system.free), len(system.fixed)
         x = np.empty((n, 3, T)) if x is None else x
         system.factor.solve_rows(rhs.reshape(n, 3 * T), system.free, x.reshape(n, 3 * T),
-                                 minus=system.L_fC @ fixed_pos.reshape(nc, 3 * T),
-                                 work=self._buffer("solve", (nf * min(3 * T, COLUMN_BLOCK),)))
+                                 minus=system.L_fC @ fixed_pos.reshape(n_fixed, 3 * T),
+                                 work=self._buffer("solve", (n_free * min(3 * T, COLUMN_BLOCK),)))
         x[system.fixed] = fixed_pos
         return x
 
@@ -333,8 +318,8 @@ class MeshIK:
         ----------
         weights : (T, K) or (K,) float
         chunk : int
-            Frames solved together (memory ~ chunk * n * 100 bytes a thread). On the ICT
-            head 16-48 frames gave the same speed, 8 frames 0.9x, 4 frames 0.7x.
+            Frames solved together (memory ~ chunk * n * 100 bytes a thread); fewer frames a
+            call cost more a frame (the bench's ``blend_fps_by_chunk``).
         threads : int
             Threads that share the chunks out (the kernels and the solver run without the
             GIL). The results are identical.
@@ -364,13 +349,35 @@ class MeshIK:
         return out
 
     def linear_blend(self, weights):
-        """Linear blendshapes ``rest + sum_k w_k (X_k - rest)``: (T, K) -> (T, n, 3)."""
+        """Linear blendshapes ``rest + sum_k w_k (X_k - rest)``.
+
+        Parameters
+        ----------
+        weights : (T, K) or (K,) float
+
+        Returns
+        -------
+        (T, n, 3) float
+        """
         W = self._check_weights(weights)
         delta = (self.examples - self.rest_V).reshape(self.n_examples, -1)
         return (self.rest_V.reshape(-1) + W @ delta).reshape(len(W), self.n_vertices, 3)
 
     def linear_weights(self, control_ids, targets):
-        """Least-squares ``w`` with ``sum_k w_k X_k[control] ~ targets``: (T, c, 3) -> (T, K)."""
+        """Least-squares weights of the examples for control vertex targets (no constraint).
+
+        Parameters
+        ----------
+        control_ids : (c,) int
+            Control vertices.
+        targets : (T, c, 3) float
+            Their positions per frame.
+
+        Returns
+        -------
+        (T, K) float
+            ``w`` minimising ``||sum_k w_k X_k[control_ids] - targets||^2`` per frame.
+        """
         A = self.examples[:, control_ids].reshape(self.n_examples, -1).T
         Y = targets.reshape(len(targets), -1).T
         return np.linalg.lstsq(A, Y, rcond=None)[0].T
@@ -382,9 +389,10 @@ class MeshIK:
         Minimises ``sum_t a_t ||D_t(x) - M_t(w) B_t||^2`` over ``x`` and ``w`` with
         ``x[control_ids] = targets`` (hard) and the anchors fixed; Gauss-Newton on ``w``,
         each step eliminating ``x`` through the factored system (a K x K Schur complement),
-        with step halving when the energy would rise. A frame stops when its step satisfies
-        ``max|dw| <= tol * max(1, max|w|)``, or (after at least one step) when the next step
-        its model predicts is below ``PREDICTED_STOP`` times that bound; that saves the
+        with step halving when the energy would rise (:mod:`lipsync.meshik.gauss_newton`). A
+        frame stops when its step satisfies ``max|dw| <= tol * max(1, max|w|)``, or (after at
+        least one step) when the next step its model predicts is below
+        :data:`~lipsync.meshik.gauss_newton.PREDICTED_STOP` times that bound; that saves the
         evaluation of a step too small to matter (the result is the evaluated state).
 
         Parameters
@@ -410,10 +418,9 @@ class MeshIK:
             bytes a thread): a lane solves its frames one after another and starts its next
             frame as soon as one is done, so the batches stay full. With ``sequence=True`` the
             lanes are ``chunk * threads`` contiguous segments; else a thread's frames dealt out
-            over ``chunk`` lanes. On the ICT head 16 gave 1.1-1.15x the frames a second of 8
-            (one or two threads), 24 no more than 16; with two threads, 16 lanes each took
-            about 8 % less CPU a frame than 8 (shorter segments, more iterations: 4.41 a frame
-            against 4.23, but fuller batches).
+            over ``chunk`` lanes. More lanes fill the batches better but, with ``sequence``,
+            cut the frames into shorter segments (more iterations a frame); the bench's
+            ``meshik_by_chunk`` records both.
         return_points : bool
             Also return the meshes.
         raise_on_failure : bool
@@ -429,6 +436,11 @@ class MeshIK:
             can settle in another one than from ``w0`` alone); it needs far fewer Poisson
             solves. False: every frame on its own from ``w0`` with a fresh Schur complement
             (the reference path).
+        secant : bool
+            BFGS-update the Gauss-Newton model between Schur complements with the exact
+            gradients' change along each step taken: that adds the curvature Gauss-Newton leaves
+            out (the blend's second derivatives against the residual), so a reused model
+            improves instead of going stale. False: the model is only ever a Schur complement.
         threads : int
             Threads that share the lanes out; the kernels, solves and matrix products run
             without the GIL (the bookkeeping between them holds it). Each frame follows the
@@ -511,9 +523,17 @@ class MeshIK:
 
         W0 = W.copy()
 
+        def energies(Wn, frames):
+            return self._energies(system, Wn, base[frames], D, fixed_ids)
+
+        def gradients(state, rows):
+            return self._gradients(system, state, rows, D, fixed_ids)
+
+        def model(Wn):
+            return self._hessian(system, Wn, D, schur_init, DLD, fixed_ids)
+
         def run(lanes):
-            self._gauss_newton(system, lanes, sequence, W0, base, D, schur_init, DLD, fixed_ids, tol, max_iter,
-                               refresh, secant, finish)
+            solve_lanes(lanes, W0, energies, gradients, model, tol, max_iter, refresh, secant, sequence, finish)
 
         _run_shared(run, work)
         if raise_on_failure and not conv.all():
@@ -534,13 +554,13 @@ class MeshIK:
         residual's, relative. Enough to choose between starts, where a closer call means
         equally good starts; the line search takes the residual's energy.)
         """
-        n, T, nc = self.n_vertices, len(W), len(fixed_ids)
+        n, T, n_fixed = self.n_vertices, len(W), len(fixed_ids)
         rhs, fwf = self._rhs(W)
         xC = self._fixed_positions(W, D, base)
-        xCf = xC.reshape(nc, 3 * T)
+        xCf = xC.reshape(n_fixed, 3 * T)
         y, sq = system.factor.lower_rows(rhs.reshape(n, 3 * T), system.free, minus=system.L_fC @ xCf,
                                          out=self._buffer("lower", system.factor.lower_shape(3 * T)))
-        fixed_term = ((system.L_CC @ xCf - 2.0 * rhs[fixed_ids].reshape(nc, 3 * T)) * xCf).sum(axis=0)
+        fixed_term = ((system.L_CC @ xCf - 2.0 * rhs[fixed_ids].reshape(n_fixed, 3 * T)) * xCf).sum(axis=0)
         s = W.sum(axis=1)
         E = fwf + self._c_static * s * s + (fixed_term - sq).reshape(3, T).sum(axis=0)
         return E, (W, rhs, xC, y)
@@ -579,126 +599,3 @@ class MeshIK:
         H -= np.matmul(Y.transpose(0, 2, 1), Y)
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return H + 1e-10 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(K)
-
-    def _gauss_newton(self, system, lanes, carry, W0, base, D, schur_init, DLD, fixed_ids, tol, max_iter,
-                      refresh, secant, finish):
-        """Gauss-Newton for the frames of ``lanes`` (lists of frame ids), calling
-        ``finish(frame, w, x (n, 3), iterations, converged, energy)`` for each.
-
-        A lane solves its frames one after another; the current frames of all lanes are
-        evaluated together, and a lane whose frame is done starts its next frame in the same
-        evaluation, so the batch stays full until the lanes run out. ``carry``: a lane's frame
-        starts from whichever of ``W0[frame]`` and the lane's previous solution plus
-        ``W0[frame] - W0[previous frame]`` has the lower energy, with the previous frame's
-        model (else from ``W0`` with a fresh Schur complement). Each frame's path depends only
-        on the frame and its lane's previous frame, not on the other lanes. ``secant``:
-        BFGS-update the model with the exact gradients' differences between iterates, which
-        adds the curvature Gauss-Newton leaves out (the blend's second derivatives against the
-        residual) and makes a reused model improve. Steps are halved (up to 11 times) while the
-        energy would rise.
-        """
-        nl, K, n = len(lanes), self.n_examples, self.n_vertices
-        START, STEP, TRIAL, IDLE = 0, 1, 2, 3
-        pos = np.zeros(nl, dtype=np.int64)
-        phase = np.array([START if len(lane) else IDLE for lane in lanes])
-        frame = np.array([lane[0] if len(lane) else -1 for lane in lanes], dtype=np.int64)
-        W, G, E = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros(nl)
-        # a lane's current mesh: (evaluated batch, its column); copying the columns out of
-        # every batch cost 15 ms a batch of 16 (strided), a tenth of the evaluation
-        X = [None] * nl
-        # a lane's previous solution as an offset from its w0: the next frame's moved start
-        H, H_prev, offset = np.zeros((nl, K, K)), np.zeros((nl, K, K)), np.zeros((nl, K))
-        has_prev, stale, have_pair = np.zeros(nl, bool), np.ones(nl, bool), np.zeros(nl, bool)
-        s_last, g_last, g_step = np.zeros((nl, K)), np.zeros((nl, K)), np.zeros((nl, K))
-        step, alpha, halvings = np.zeros((nl, K)), np.ones(nl), np.zeros(nl, dtype=np.int64)
-        iters = np.zeros(nl, dtype=np.int64)
-
-        def done(ls, ok):
-            for l in ls:
-                finish(frame[l], W[l].copy(), X[l][0][:, :, X[l][1]], iters[l], ok, E[l])
-                offset[l], H_prev[l], has_prev[l] = W[l] - W0[frame[l]], H[l], carry
-                X[l] = None
-                pos[l] += 1
-                if pos[l] < len(lanes[l]):
-                    frame[l], phase[l] = lanes[l][pos[l]], START
-                else:
-                    frame[l], phase[l] = -1, IDLE
-
-        while True:
-            # lanes at a new iterate: model, step, and stop when the step it predicts is tiny
-            at = np.nonzero(phase == STEP)[0]
-            spent = at[iters[at] >= max_iter]
-            if len(spent):
-                done(spent, False)
-                at = np.nonzero(phase == STEP)[0]
-            if len(at):
-                if refresh:
-                    stale[at[(iters[at] > 0) & (iters[at] % refresh == 0)]] = True
-                redo = at[stale[at]]
-                if len(redo):
-                    H[redo] = self._hessian(system, W[redo], D, schur_init, DLD, fixed_ids)
-                    stale[redo] = False
-                if secant:
-                    upd = at[have_pair[at]]
-                    if len(upd):
-                        H[upd] = _bfgs(H[upd], s_last[upd], g_last[upd] - G[upd])
-                st = np.linalg.solve(H[at], G[at][..., None])[..., 0]
-                tiny = (iters[at] > 0) & (np.abs(st).max(axis=1) <= PREDICTED_STOP * tol * np.maximum(
-                    1, np.abs(W[at]).max(axis=1)))
-                done(at[tiny], True)
-                go = at[~tiny]
-                step[go], alpha[go], halvings[go], g_step[go] = st[~tiny], 1.0, 0, G[go]
-                phase[go] = TRIAL
-            starts = np.nonzero(phase == START)[0]
-            trials = np.nonzero(phase == TRIAL)[0]
-            if len(starts) == 0 and len(trials) == 0:
-                return
-            # one evaluation: the new frames' starting points and the lanes' trial steps; a
-            # carried frame starts from the better of w0 and its lane's previous solution moved
-            # as w0 moved between the two frames, with the previous frame's model
-            f_s = frame[starts]
-            carried = starts[has_prev[starts]]
-            moved = W0[frame[carried]] + offset[carried]
-            Wn = np.concatenate([W0[f_s], moved, W[trials] + alpha[trials, None] * step[trials]])
-            Ef, state = self._energies(system, Wn, base[np.concatenate([f_s, frame[carried], frame[trials]])],
-                                       D, fixed_ids)
-            ns, nc = len(starts), len(carried)
-            pick = np.arange(ns)
-            if nc:
-                at_c = np.searchsorted(starts, carried)
-                better = Ef[ns:ns + nc] < Ef[at_c]
-                pick[at_c[better]] = ns + np.nonzero(better)[0]
-            # only the chosen starts and the trials go on to gradients: in the results, the
-            # starts and then the trials
-            sel = np.concatenate([pick, ns + nc + np.arange(len(trials))])
-            Wn = Wn[sel]
-            En, Gn, xn = self._gradients(system, state, sel, D, fixed_ids)
-            W[starts], E[starts], G[starts] = Wn[:ns], En[:ns], Gn[:ns]
-            for l, j in zip(starts, range(ns)):
-                X[l] = (xn, j)
-            H[carried] = H_prev[carried]
-            stale[starts] = ~has_prev[starts]
-            iters[starts], have_pair[starts], phase[starts] = 0, False, STEP
-            # trial steps: halve where the energy would rise, else take them
-            k = ns + np.arange(len(trials))
-            worse = En[k] > E[trials] * (1 + 1e-12)
-            retry = worse & (halvings[trials] < 11)
-            alpha[trials[retry]] *= 0.5
-            halvings[trials[retry]] += 1
-            take = ~retry
-            tl, tk = trials[take], k[take]
-            reject = worse[take]  # no descent along this step: keep the current state
-            alpha[tl[reject]] = 0.0
-            ok = ~reject
-            W[tl[ok]] = Wn[tk[ok]]
-            E[tl[ok]], G[tl[ok]] = En[tk[ok]], Gn[tk[ok]]
-            for l, j in zip(tl[ok], tk[ok]):
-                X[l] = (xn, j)
-            iters[tl] += 1
-            s_last[tl], g_last[tl], have_pair[tl] = alpha[tl, None] * step[tl], g_step[tl], alpha[tl] > 0
-            stale[tl[alpha[tl] < 1]] = True  # a shortened step: the reused model was poor
-            small = np.abs(alpha[tl, None] * step[tl]).max(axis=1) <= tol * np.maximum(1, np.abs(W[tl]).max(axis=1))
-            done(tl[small], True)
-            rest = tl[~small]
-            done(rest[iters[rest] >= max_iter], False)
-            phase[rest[iters[rest] < max_iter]] = STEP
