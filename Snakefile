@@ -37,8 +37,9 @@ include: "workflow/rules/report.smk"
 def final_outputs():
     # The report depends on every batch's manifest, which lists the batch's per-utterance
     # files. Snakemake reruns a job only for missing files that something asks for, and asking
-    # for all of them costs it a search per file in DAG building (seconds per 10,000s): so
-    # only files missing from batches that ran are asked for, and such a batch is rerun.
+    # for all of them costs it a search per file in DAG building (`python -m lipsync.bench
+    # batch` times the DAG of 10,000 lines): so only files missing from batches that ran are
+    # asked for, and such a batch is rerun.
     return [
         rules.report.output[0],
         rules.keyshapes.output.metrics,

@@ -215,8 +215,8 @@ def frame_labels(alignment, times):
 def _decoder():
     """A quiet pocketsphinx decoder with the bundled en-us model and CMU dictionary.
 
-    Loading takes ~0.1 s, so one decoder is kept per process (decoders are not
-    thread-safe: align from one thread per process).
+    Loading the model and dictionary is repeated work, so one decoder is kept per process
+    (decoders are not thread-safe: align from one thread per process).
     """
     import pocketsphinx
 

@@ -113,7 +113,7 @@ def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
     """:func:`crossmap_weights` for many clips, in ``n_jobs`` processes.
 
     Clips are independent, so they are shared out over processes, each of which builds its
-    own MeshIK (a few seconds on a 27k-vertex head) and maps whole clips.
+    own MeshIK (one factorisation) and maps whole clips.
 
     Parameters
     ----------

@@ -1,5 +1,7 @@
 """Tests for lipsync.meshik.deformation and lipsync.meshik.energy (synthetic meshes and the ICT-FaceKit head)."""
 
+import os
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -418,6 +420,22 @@ def test_bench_reads_the_stolen_cpu_time(tmp_path):
     assert machine_jiffies(tmp_path / "absent") is None
     stat.write_text("intr 1 2 3 4 5 6 7 8 9\n")
     assert machine_jiffies(stat) is None
+
+
+def test_bench_records_the_machine(tmp_path):
+    from lipsync.bench.meshik import machine
+
+    (tmp_path / "cpuinfo").write_text("processor\t: 0\nmodel name\t: Some CPU @ 2GHz\n")
+    for i, (level, kind, size) in enumerate([("1", "Data", "32K"), ("2", "Unified", "512K")]):
+        index = tmp_path / "cache" / f"index{i}"
+        index.mkdir(parents=True)
+        for name, value in (("level", level), ("type", kind), ("size", size)):
+            (index / name).write_text(value + "\n")
+    (tmp_path / "cache" / "index9").mkdir()  # unreadable entries are left out
+    info = machine(tmp_path / "cpuinfo", tmp_path / "cache")
+    assert info == {"cpus": os.cpu_count(), "model": "Some CPU @ 2GHz", "cache_L1_data": "32K",
+                    "cache_L2_unified": "512K"}
+    assert machine(tmp_path / "absent", tmp_path / "absent") == {"cpus": os.cpu_count()}
 
 
 # -- real data: the ICT-FaceKit face area -------------------------------------------------------

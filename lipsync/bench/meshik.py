@@ -21,7 +21,8 @@ weight and mesh differences to the tight reference say how well each converged.
 of the first half-solves (3 an energy, 3K a Schur complement), Schur complements, energy
 evaluations (a pass over the active triangles and the first half of a 3-column solve) and
 gradient evaluations (for the evaluated points that are kept: the second half of the solve, the
-mesh, and a second pass over the active triangles).
+mesh, and a second pass over the active triangles). ``components``: the parts of an evaluation
+and the ``chunk`` settings (:func:`component_costs`); ``machine``: the CPUs and their caches.
 """
 
 import argparse
@@ -74,8 +75,8 @@ def machine_jiffies(stat="/proc/stat"):
     """The machine's CPU time so far, ``(stolen, total)`` in clock ticks (Linux), or None.
 
     ``stolen`` is the time the hypervisor ran something else while this machine's CPUs had work
-    ("steal" in ``/proc/stat``); on the shared 2-core VM it was 24-29 % of the CPU time
-    during MeshIK runs, which the wall-clock rates include.
+    ("steal" in ``/proc/stat``), which wall-clock rates include: the JSON records its share
+    during the timed calls (``*_cpu_stolen_share``).
     """
     try:
         fields = Path(stat).read_text().split("\n", 1)[0].split()
@@ -154,6 +155,69 @@ def _difference(res, ref):
             "weights_median_of_frame_max": float(np.median(np.abs(res.weights - ref.weights).max(axis=1))),
             "mesh_max": float(np.linalg.norm(res.points - ref.points, axis=2).max()),
             "energy_max_relative_to_median": float(np.abs(res.energy - ref.energy).max() / np.median(ref.energy))}
+
+
+def machine(cpuinfo="/proc/cpuinfo", caches="/sys/devices/system/cpu/cpu0/cache"):
+    """CPU count, model and the first CPU's cache sizes (Linux; what is unreadable is left out)."""
+    info = {"cpus": os.cpu_count()}
+    try:
+        model = [ln for ln in Path(cpuinfo).read_text().splitlines() if ln.startswith("model name")]
+        info["model"] = model[0].split(":", 1)[1].strip() if model else None
+    except OSError:
+        pass
+    for index in sorted(Path(caches).glob("index*")):
+        try:
+            level, kind = (index / "level").read_text().strip(), (index / "type").read_text().strip()
+            info[f"cache_L{level}_{kind.lower()}"] = (index / "size").read_text().strip()
+        except OSError:
+            continue
+    return info
+
+
+def _best_of(fn, repeat=5):
+    """Least wall time of ``repeat`` calls, s."""
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def component_costs(mk, weights, points, controls, targets, frames=120):
+    """What the parts of an evaluation cost, and the effect of the ``chunk`` settings.
+
+    ``kernel_ms_per_frame``: the two passes over the active triangles (:func:`blend_rhs` and
+    :func:`residual`) at 8 and 16 frames a call; ``poisson_ms_per_column``: the blend system's
+    solve at 24, 48 and 180 right-hand sides; ``blend_fps_by_chunk`` and ``meshik_by_chunk``:
+    :meth:`MeshIK.blend` and :meth:`MeshIK.solve` (two threads, the first ``frames`` frames)
+    at several ``chunk`` values. Least of 5 (kernels, solves) or of 2 (whole calls) wall times.
+    """
+    from lipsync.meshik import kernels as kern
+
+    out = {"examples_block_mb": mk._E2.nbytes / 1e6, "kernel_ms_per_frame": {}, "poisson_ms_per_column": {}}
+    for t in (8, 16):
+        W = np.ascontiguousarray(weights[:t])
+        x = np.ascontiguousarray(points[:t].transpose(1, 2, 0))
+        both = lambda: (mk._rhs(W), kern.residual(mk._E2, W, x, mk._tri, mk._g, mk._area))  # noqa: E731
+        both()
+        out["kernel_ms_per_frame"][t] = 1e3 * _best_of(both) / t
+    system, n = mk._blend_system, mk.n_vertices
+    rng = np.random.default_rng(0)
+    for cols in (24, 48, 180):
+        src, dst = rng.standard_normal((n, cols)), np.empty((n, cols))
+        solve = lambda: system.factor.solve_rows(src, system.free, dst)  # noqa: E731
+        out["poisson_ms_per_column"][cols] = 1e3 * _best_of(solve) / cols
+    W = weights[:frames]
+    out["blend_fps_by_chunk"] = {c: len(W) / _best_of(lambda: mk.blend(W, chunk=c), 2) for c in (4, 8, 16, 48)}
+    out["meshik_by_chunk"] = {}
+    for c in (8, 16, 24):
+        runs = [(*_timed(mk.solve, controls, targets[:frames], chunk=c), _CPU[0]) for _ in range(2)]
+        res, wall, cpu = min(runs, key=lambda r: r[1])  # the first may compile kernels for new widths
+        n_frames = len(res.weights)
+        out["meshik_by_chunk"][c] = {"fps": n_frames / wall, "cpu_ms_per_frame": 1e3 * cpu / n_frames,
+                                     "iterations_mean": float(res.iterations.mean())}
+    return out
 
 
 def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=30):
@@ -235,6 +299,7 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "weight_error_max": {"median": float(np.median(werr)), "max": float(werr.max())},
         "linear_lsq_start_weight_error_median": float(np.median(np.abs(w_lin - weights[:solve_frames]).max(1))),
         "mesh_error_vs_true_blend_max": {"median": float(np.median(perr)), "max": float(perr.max())},
+        "components": component_costs(mk, weights, pts, controls, targets, min(120, solve_frames)),
         "profile_meshik_top": profile,
         "profile_blend_top": profile_blend,
     }
@@ -257,6 +322,7 @@ def main(argv=None):
     controls = np.unique(np.concatenate([landmarks[48:68], landmarks[3:14]]))
     weights = weight_trajectories(args.frames, len(X))
     result = {"goals": GOALS, "note": "2-core machine shared with other jobs: numbers measured under load",
+              "machine": machine(),
               "load_average_start": list(os.getloadavg()), "shapes": ["neutral", *SHAPES]}
     n_solve = min(args.meshik_frames, args.frames)
     if args.part in ("full", "both"):

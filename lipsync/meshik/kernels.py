@@ -13,18 +13,19 @@ contiguous, and the compiler vectorises them. ``S`` is the number of frame slots
 rounded up to :data:`FRAME_SLOTS`, padded frames have zero weights), a compile-time
 constant of the kernels (:func:`_frame_kernels` builds one set per ``S``): with a constant
 row length the rows' offsets are constants, which the vectoriser needs to prove that the
-loops' loads and stores do not overlap (with runtime offsets it gives up, and the loops ran
-scalar, 3x slower).
+loops' loads and stores do not overlap (with runtime offsets it gives up, and the loops run
+scalar).
 
-``E2`` (44 MB on the ICT head) is read once a pass, block by block, and used twice while the
-block is in cache: :func:`residual` forms the blend again rather than reading back a state
-stored by :func:`blend_rhs` (12 numbers per triangle and frame, written and read back: more
-memory traffic than another read of ``E2`` from 8 frames on; measured on the ICT head, the
-residual pass went from 2.6-3.0 to 1.9 ms a frame at 16 frames). Per-frame vertex arrays are
-vertex-major ``(n, 3, T)`` (the solver's right-hand-side layout).
+``E2`` (``9 K`` numbers a triangle: tens of MB on a head; ``python -m lipsync.bench meshik``
+records its size and the kernels' time a frame) is read once a pass, block by block, and used
+twice while the block is in cache: :func:`residual` forms the blend again rather than reading
+back a state stored by :func:`blend_rhs` (12 numbers per triangle and frame, written and read
+back: more memory traffic than another read of ``E2`` from 8 frames on, and slower when
+measured). Per-frame vertex arrays are vertex-major ``(n, 3, T)`` (the solver's
+right-hand-side layout).
 
-The kernels are serial and release the GIL: on the shared 2-core machine numba's thread
-pool made them slower under load; :meth:`lipsync.meshik.MeshIK.blend` and
+The kernels are serial and release the GIL: numba's own thread pool made them slower when
+other processes shared the cores; :meth:`lipsync.meshik.MeshIK.blend` and
 :meth:`~lipsync.meshik.MeshIK.solve` share frames out over threads instead.
 """
 
@@ -32,12 +33,12 @@ import numpy as np
 from numba import njit
 
 #: Triangles per block: a block's work rows (36 rows of 128 x S numbers, 1.2 MB at S = 32) and
-#: its slice of the examples stay within the 2nd-level cache (2 MB a core here). 256 triangles were as
-#: fast up to 16 frames and 1.6x slower at 32.
+#: its slice of the examples are meant to stay within a core's 2nd-level cache (the bench records
+#: the machine's); 256 triangles were as fast at few frames and slower at 32.
 TRIANGLE_BLOCK = 128
 
-#: The frame counts the kernels are compiled for (each costs a few seconds of compilation on
-#: first use, then comes from numba's cache); a call takes the smallest that holds its frames,
+#: The frame counts the kernels are compiled for (each is compiled on first use, then comes
+#: from numba's cache); a call takes the smallest that holds its frames,
 #: more than 64 frames are split into several calls.
 FRAME_SLOTS = (2, 4, 8, 12, 16, 24, 32, 48, 64)
 

@@ -108,8 +108,8 @@ def _factor(Ap, Ai, Ax, parent, Lp):
     return Li, Lx, -1
 
 
-#: Right-hand sides solved per pass over L. Past ~50 the work array outgrows the cache: on the
-#: ICT head 0.39-0.50 ms a column at 48 columns, 0.63 at 180.
+#: Right-hand sides solved per pass over L. Much wider, the work array outgrows the cache and a
+#: column costs more (``python -m lipsync.bench meshik``: ``poisson_ms_per_column``).
 COLUMN_BLOCK = 48
 
 

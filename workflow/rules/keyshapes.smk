@@ -20,7 +20,7 @@ rule keyshapes:
 
 rule fit_weights:
     """Training set: NNLS blend weights of every frame over the key-shapes (Eq. 1), one TSV
-    per clip. One job for all clips: the fit is ~0.1 ms a frame, far less than a job's start.
+    per clip. One job for all clips: a frame's fit takes far less time than a job's start.
     The frames come through the batch manifests (lipsync.batches)."""
     input:
         frames=[frames_manifest(b) for b in CLIP_BATCHES],

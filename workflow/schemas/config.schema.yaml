@@ -132,8 +132,8 @@ properties:
         default: 200
         description: >-
           utterances per job, on average (lipsync.batches): per-utterance work is a fraction of
-          a second, so one job per utterance would mostly start interpreters (1,000 lines on 2
-          cores: 3.5 lines/s at 40, 4.8 at 100, 7.6 at 200). Batches are content-defined:
+          a second, so one job per utterance would mostly start interpreters (`python -m
+          lipsync.bench batch --batch-size N` measures the rate). Batches are content-defined:
           editing, adding or removing a sheet line reruns only its batch. 1 gives one job per
           utterance; smaller batches spread better over a cluster.
   synthesis:
