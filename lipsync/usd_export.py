@@ -163,8 +163,8 @@ def write_animated_mesh(
     elif weights is not None:
         raise InputError("weights given without blendshapes", path)
     layer_data = _custom_layer_data(custom_data, path)
-    audio = None if audio_path is None else _check_audio(audio_path)
-    _check_writable(path.parent)
+    audio = None if audio_path is None else check_audio(audio_path)
+    check_writable(path.parent)
     audio_name = None if audio is None else path.stem + (
         audio.suffix if audio.suffix.lower() in PLAYABLE_AUDIO else ".wav"
     )
@@ -180,7 +180,7 @@ def write_animated_mesh(
                 raise InputError("USD could not write the file", path)
             _readable(tmp)
             if audio is not None:
-                _copy_audio(audio, path.parent / audio_name)
+                copy_audio(audio, path.parent / audio_name)
         return path
 
     # A .usdz is a zip of a root layer and its dependencies: write both into a scratch
@@ -190,7 +190,7 @@ def write_animated_mesh(
         if not stage.GetRootLayer().Export(str(layer)):
             raise InputError("USD could not write the file", path)
         if audio is not None:
-            _copy_audio(audio, Path(scratch) / audio_name)
+            copy_audio(audio, Path(scratch) / audio_name)
         with atomic_path(path) as tmp:
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)):
                 raise InputError("UsdUtils could not package the .usdz", path)
@@ -424,7 +424,8 @@ def _custom_layer_data(custom_data, path):
     return {"lipsyncVersion": __version__, **data}
 
 
-def _check_writable(folder):
+def check_writable(folder):
+    """Raise InputError unless ``folder`` (or its nearest existing parent) is a writable folder."""
     folder = Path(folder)
     probe = folder
     while not probe.exists() and probe != probe.parent:
@@ -433,7 +434,8 @@ def _check_writable(folder):
         raise InputError("output folder is not writable", folder)
 
 
-def _check_audio(audio_path):
+def check_audio(audio_path):
+    """``audio_path`` as a Path if it is a sound file libsndfile or ffmpeg reads, else InputError."""
     import soundfile
 
     audio = Path(audio_path)
@@ -457,7 +459,7 @@ def _check_audio(audio_path):
     return audio
 
 
-def _copy_audio(src, dest):
+def copy_audio(src, dest):
     """Copy ``src`` to ``dest`` atomically, or transcode it to WAV when ``dest`` is a .wav."""
     if dest.exists() and os.path.samefile(src, dest):
         return
