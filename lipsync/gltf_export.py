@@ -54,8 +54,8 @@ _I16 = 32767
 _I8 = 127
 
 
-def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path=None, meters_per_unit=0.01,
-              up_axis="Y", custom_data=None, blendshapes_are_offsets=False, quantize=True,
+def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path=None, audio_name=None,
+              meters_per_unit=0.01, up_axis="Y", custom_data=None, blendshapes_are_offsets=False, quantize=True,
               animation_name="lipsync", color=(0.80, 0.62, 0.55)):
     """Write a morph-target animation as a binary glTF 2.0 file (layout in the module docstring).
 
@@ -77,6 +77,8 @@ def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path
         Frames per second of ``weights``.
     audio_path : str or os.PathLike, optional
         Sound that starts with frame 0; copied beside the file and named in ``extras.audio``.
+    audio_name : str, optional
+        File name of that copy (default ``<stem><suffix>``; files of one line can share one).
     meters_per_unit : float
         Mesh unit in metres; the file is in metres.
     up_axis : {"Y", "Z"}
@@ -125,8 +127,13 @@ def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path
         raise InputError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}", path)
     audio = None if audio_path is None else check_audio(audio_path)
     check_writable(path.parent)
-    audio_name = None if audio is None else path.stem + (
-        audio.suffix if audio.suffix.lower() in PLAYABLE_AUDIO else ".wav")
+    if audio is not None and audio_name is None:
+        audio_name = path.stem + (audio.suffix if audio.suffix.lower() in PLAYABLE_AUDIO else ".wav")
+    elif audio is None:
+        audio_name = None
+    elif Path(audio_name).name != audio_name or Path(audio_name).suffix.lower() not in PLAYABLE_AUDIO:
+        raise InputError(f"audio_name must be a file name ending in {', '.join(PLAYABLE_AUDIO)}, "
+                         f"got {audio_name!r}", path)
     extras = {"generator": "lipsync", "fps": fps, "frames": int(len(W)), "duration_s": len(W) / fps,
               "meters_per_unit_source": scale, "audio": audio_name}
     clash = sorted(set(custom_data or {}) & set(extras))
@@ -149,6 +156,72 @@ def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path
         if audio is not None:
             copy_audio(audio, path.parent / audio_name)
     return path
+
+
+def write_sculpts_glb(path, sculpts, weights, fps, **kwargs):
+    """A line's ``.glb`` from a sculpts file's content: one morph target per key-shape sculpt.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    sculpts : dict
+        :func:`lipsync.sculpts.load_sculpts` (``rest``, ``faces``, ``sculpts``, ``meters_per_unit``).
+    weights : (T, K) array_like of float
+        Key-shape weights per frame (the synthesised trajectory).
+    fps : float
+    **kwargs
+        ``audio_path``, ``custom_data`` and the other options of :func:`write_glb`.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from lipsync.weights_export import sculpt_names
+
+    names = sculpt_names(len(sculpts["sculpts"]))
+    return write_glb(path, sculpts["rest"], sculpts["faces"], dict(zip(names, sculpts["sculpts"])), weights, fps,
+                     meters_per_unit=float(sculpts["meters_per_unit"]), **kwargs)
+
+
+def write_arkit_glb(path, sculpts, rig, weights, fps, **kwargs):
+    """A line's ARKit ``.glb``: the rig's ARKit-named blendshapes as morph targets, played by the
+    ARKit weights of the line (:func:`lipsync.weights_export.arkit_weights`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    sculpts : dict
+        :func:`lipsync.sculpts.load_sculpts` of an ARKit-drafted character (its ``weights``
+        (K, B) and ``weight_names`` (B,), ``neutral_index``, rest mesh and faces).
+    rig : (names, deltas)
+        :func:`lipsync.drafting.load_rig`: B ARKit names and their (B, n, 3) displacements.
+    weights : (T, K) array_like of float
+        Key-shape weights per frame.
+    fps : float
+    **kwargs
+        As :func:`write_glb`.
+
+    Returns
+    -------
+    (T, B) ndarray
+        The ARKit weights written.
+
+    Raises
+    ------
+    InputError
+        The rig's names differ from the sculpts' ``weight_names``, and as :func:`write_glb`.
+    """
+    from lipsync.weights_export import arkit_weights
+
+    names, deltas = rig
+    if [str(n) for n in names] != [str(n) for n in sculpts["weight_names"]]:
+        raise InputError(f"the rig's blendshapes {list(names)[:4]}... are not the ones the sculpts were drafted "
+                         f"from ({[str(n) for n in sculpts['weight_names']][:4]}...)", path)
+    a = arkit_weights(weights, sculpts["weights"], int(sculpts["neutral_index"]), source=path)
+    write_glb(path, sculpts["rest"], sculpts["faces"], dict(zip(map(str, names), deltas)), a, fps,
+              meters_per_unit=float(sculpts["meters_per_unit"]), blendshapes_are_offsets=True,
+              animation_name="arkit", **kwargs)
+    return a
 
 
 # ---------------------------------------------------------------- building the file

@@ -7,8 +7,9 @@ Page layout, in order (a section is left out when its input is empty):
 
 1. *Run*: a key/value table (``summary``: config hash, data, dates, …).
 2. *Utterances*: one row per utterance: id, character, text, links to the USD file and the
-   preview MP4 (an HTML5 ``<video controls preload="none">`` with a link beside it), and any
-   further files (``links``: weights CSV, ARKit CSV, …).
+   preview MP4 (an HTML5 ``<video controls preload="none">`` with a link beside it), the 3D
+   player of the line's ``.glb`` (below), and any further files (``links``: weights CSV, ARKit
+   CSV, …).
 3. *Key-shapes*: the contact sheet and the key-shape metrics.
 4. *Characters*: the sculpt sheet of each character and the cross-mapping metrics.
 5. *Phoneme model*: the per-phoneme model plot.
@@ -23,6 +24,16 @@ inline, so the page needs no network and survives being mailed around. The USD a
 files are too big to embed; they are linked by paths relative to the report's folder, so the
 ``results`` folder can be moved as a whole. All text is HTML-escaped. Numbers are shown with
 4 significant digits; NaN and None as ``n/a``. The file is written atomically.
+
+3D player (with ``player_script``, :mod:`lipsync.player`): the bundle is copied beside the
+page (``report_files/player.js``), and each utterance with a ``gltf`` file whose script twin
+exists gets a ``<div class="player" id="3d-<character>-<id>">`` with a button. Nothing of
+three.js is loaded until the first click (so the page loads as fast with the players as
+without); a click loads the bundle, then the line's ``.glb``, and plays it in a canvas with
+orbit controls, its morph animation following the clock of an ``<audio controls>`` element
+(the sound named in the ``.glb``'s ``extras.audio``). The page address
+``report.html#play=<player id>&t=<seconds>`` opens that player at that time. The player sets
+``data-state`` (``loading``, ``ready``, ``error``) and ``data-time`` on its ``div``.
 """
 
 import base64
@@ -67,6 +78,10 @@ table.kv td.num { text-align: left; }
 table.kv td { max-width: 420px; overflow-wrap: anywhere; }
 p.meta { color: var(--muted); font-size: 13px; margin: 0 0 4px; }
 video { width: 240px; display: block; background: #000; }
+.player button { font: inherit; padding: 3px 10px; cursor: pointer; }
+.player canvas { display: block; border: 1px solid var(--line); cursor: grab; }
+.player audio { width: 320px; display: block; margin-top: 4px; }
+.player-status { color: var(--muted); font-size: 12px; font-variant-numeric: tabular-nums; }
 .missing { color: #a33; font-style: italic; }
 .grid { display: flex; flex-wrap: wrap; gap: 0 24px; align-items: flex-start; }
 .grid > div { min-width: 280px; max-width: 580px; }
@@ -124,8 +139,11 @@ class ReportInputs:
         Benchmark JSON files (``results/bench/*.json``) or their loaded contents.
     utterances : list of dict
         Keys ``id`` (required), ``character``, ``text``, ``usd`` (path), ``preview`` (path
-        to an MP4) and ``links`` (dict of label -> path). A path that does not exist shows
-        as *missing* rather than as a broken link.
+        to an MP4), ``gltf`` (path to the ``.glb``) and ``links`` (dict of label -> path). A
+        path that does not exist shows as *missing* rather than as a broken link.
+    player_script : path, optional
+        The 3D player's bundle (:data:`lipsync.player.BUNDLE`); copied beside the report, and
+        each ``gltf`` gets a player. Without it the ``.glb`` files are only linked.
     """
 
     title: str = "lipsync run report"
@@ -139,6 +157,7 @@ class ReportInputs:
     evaluation: object = None
     bench: object = None
     utterances: list = field(default_factory=list)
+    player_script: object = None
 
 
 # --------------------------------------------------------------------------- formatting
@@ -333,32 +352,83 @@ def _link(path, report_dir, label=None):
     p = Path(path)
     if not p.is_file():
         return f'<span class="missing">{_esc(label or p.name)} missing</span>'
-    href = os.path.relpath(p.resolve(), report_dir.resolve())
-    rel = "/".join(href.split(os.sep))
-    from urllib.parse import quote
-
-    return f'<a href="{_esc(quote(rel))}">{_esc(label or p.name)}</a>'
+    return f'<a href="{_esc(_href(p, report_dir))}">{_esc(label or p.name)}</a>'
 
 
 def _video(path, report_dir):
     p = Path(path)
     if not p.is_file():
         return f'<span class="missing">{_esc(p.name)} missing</span>'
-    from urllib.parse import quote
-
-    rel = quote("/".join(os.path.relpath(p.resolve(), report_dir.resolve()).split(os.sep)))
-    return (f'<video controls preload="none" src="{_esc(rel)}"></video>'
+    return (f'<video controls preload="none" src="{_esc(_href(p, report_dir))}"></video>'
             + _link(p, report_dir))
 
 
-def _utterance_section(utterances, report_dir):
+def _href(path, report_dir):
+    """``path`` relative to the report's folder, /-separated and URL-quoted."""
+    from urllib.parse import quote
+
+    return quote("/".join(os.path.relpath(Path(path).resolve(), report_dir.resolve()).split(os.sep)))
+
+
+def _player(u, report_dir, with_player):
+    """The 3D cell: a player of the line's .glb (when its script twin exists) and a link to it."""
+    from lipsync.player import twin_path
+
+    glb = Path(u["gltf"])
+    twin = twin_path(glb)
+    if not (with_player and glb.is_file() and twin.is_file()):
+        return _link(glb, report_dir)
+    ident = "3d-" + "-".join(str(x) for x in (u.get("character"), u["id"]) if x).replace(" ", "_")
+    return (f'<div class="player" id="{_esc(ident)}" data-glb="{_esc(_href(glb, report_dir))}" '
+            f'data-script="{_esc(_href(twin, report_dir))}"><button type="button">&#9654; 3D</button></div>'
+            + _link(glb, report_dir))
+
+
+# Loads the player's bundle on the first click (or for a #play=<id>&t=<s> address), then opens
+# the player (lipsync.player, player/player.js). Classic script: a page opened from disk may not
+# load ES modules.
+PAGE_SCRIPT = """
+(function () {
+  var loading = null;
+  function bundle() {
+    if (!loading) loading = new Promise(function (resolve, reject) {
+      var s = document.createElement("script");
+      s.src = "%s";
+      s.onload = resolve;
+      s.onerror = function () { reject(new Error("cannot load " + s.src)); };
+      document.head.appendChild(s);
+    });
+    return loading;
+  }
+  function open(el, t) {
+    el.dataset.state = "loading";
+    return bundle().then(function () { return window.lipsyncPlayer.open(el, t || 0); }).catch(function (e) {
+      el.dataset.state = "error";
+      el.textContent = "3D player: " + e.message;
+      console.error(e);
+    });
+  }
+  document.addEventListener("click", function (e) {
+    var b = e.target.closest && e.target.closest(".player button");
+    if (b) open(b.closest(".player"));
+  });
+  var m = /(?:^#|&)play=([^&]+)(?:&t=([0-9.]+))?/.exec(location.hash);
+  var el = m && document.getElementById(decodeURIComponent(m[1]));
+  if (el) { el.scrollIntoView(); open(el, parseFloat(m[2] || "0")); }
+})();
+"""
+
+
+def _utterance_section(utterances, report_dir, with_player=False):
     link_labels = []
     for u in utterances:
         if "id" not in u:
             raise InputError("an utterance entry has no 'id'", "report utterances")
         link_labels += [k for k in (u.get("links") or {}) if k not in link_labels]
     has_text = any(u.get("text") for u in utterances)
-    head = ["utterance", "character"] + (["text"] if has_text else []) + ["USD", "preview"] + link_labels
+    has_gltf = any(u.get("gltf") for u in utterances)
+    head = (["utterance", "character"] + (["text"] if has_text else []) + ["USD", "preview"]
+            + (["3D"] if has_gltf else []) + link_labels)
     rows = []
     for u in utterances:
         cells = [_esc(u["id"]), _esc(u.get("character", ""))]
@@ -366,6 +436,8 @@ def _utterance_section(utterances, report_dir):
             cells.append(_esc(u.get("text") or ""))
         cells.append(_link(u["usd"], report_dir) if u.get("usd") else "")
         cells.append(_video(u["preview"], report_dir) if u.get("preview") else "")
+        if has_gltf:
+            cells.append(_player(u, report_dir, with_player) if u.get("gltf") else "")
         links = u.get("links") or {}
         cells += [_link(links[k], report_dir) if k in links else "" for k in link_labels]
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>\n")
@@ -433,7 +505,9 @@ def render_report(inputs, report_dir="."):
             sections.append((anchor, heading, f'<section id="{anchor}"><h2>{_esc(heading)}</h2>\n{body}</section>\n'))
 
     add("run", "Run", kv_table(r.summary) if r.summary else "")
-    add("utterances", "Utterances", _utterance_section(r.utterances, report_dir) if r.utterances else "")
+    with_player = r.player_script is not None
+    add("utterances", "Utterances",
+        _utterance_section(r.utterances, report_dir, with_player) if r.utterances else "")
 
     body = ""
     if r.contact_sheet is not None:
@@ -474,11 +548,17 @@ def render_report(inputs, report_dir="."):
         add("bench", "Benchmarks", _bench_section(r.bench))
 
     nav = "".join(f'<a href="#{a}">{_esc(h)}</a>' for a, h, _ in sections)
+    body = "".join(s for _, _, s in sections)
+    script = ""
+    if with_player and 'class="player"' in body:
+        from lipsync.player import PLAYER_SCRIPT
+
+        script = f"<script>{PAGE_SCRIPT % PLAYER_SCRIPT}</script>\n"
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
             f"<title>{_esc(r.title)}</title>\n<style>{CSS}</style>\n</head>\n<body>\n"
             f"<header><h1>{_esc(r.title)}</h1><p>lipsync run report</p></header>\n"
-            f"<nav>{nav}</nav>\n<main>\n{''.join(s for _, _, s in sections)}</main>\n</body>\n</html>\n")
+            f"<nav>{nav}</nav>\n<main>\n{body}</main>\n{script}</body>\n</html>\n")
 
 
 def build_report(path, inputs=None, /, **fields_):
@@ -503,10 +583,15 @@ def build_report(path, inputs=None, /, **fields_):
     ------
     InputError
         An unknown input field, a picture that is missing or not a PNG, a benchmark file that
-        is not JSON, an utterance without ``id``, or a trajectory that cannot be plotted.
-        Nothing is written then.
+        is not JSON, an utterance without ``id``, a trajectory that cannot be plotted, or a
+        ``player_script`` that does not exist. Nothing is written then.
     """
     path = Path(path)
-    page = render_report(_as_inputs(inputs, fields_), report_dir=path.parent)
+    r = _as_inputs(inputs, fields_)
+    page = render_report(r, report_dir=path.parent)
+    if r.player_script is not None:
+        from lipsync.player import install_player
+
+        install_player(r.player_script, path.parent)
     write_text(path, page)
     return path

@@ -276,3 +276,129 @@ def write_arkit_csv(path, keyshape_weights, draft_weights, arkit_names, fps, neu
     a = arkit_weights(keyshape_weights, draft_weights, neutral_index, where)
     write_weights_csv(path, a, arkit_names, fps, start_frame, where)
     return a
+
+
+# ---------------------------------------------------------------- Live Link Face CSV
+#: The columns of a take's CSV as Epic's Live Link Face app (iOS, ARKit) records it: Timecode,
+#: BlendShapeCount, the 52 ARKit blendshapes in PascalCase with Left/Right spelled out, then 9
+#: head and eye rotations. Epic's documentation names the file ("the raw data captured by ARKit")
+#: but gives no layout; the layout here is the one the readers of those files expect, e.g.
+#: nmfisher/blender_livelinkface (livelinkface/blender_livelinkface.py, LIVE_LINK_FACE_HEADER)
+#: and aronamao/Maya-Live-Link-CSV-Import (csvImport.cpp: Timecode HH:MM:SS:FF.fff, frame FF).
+LIVE_LINK_FACE_COLUMNS = (
+    "EyeBlinkLeft", "EyeLookDownLeft", "EyeLookInLeft", "EyeLookOutLeft", "EyeLookUpLeft", "EyeSquintLeft",
+    "EyeWideLeft", "EyeBlinkRight", "EyeLookDownRight", "EyeLookInRight", "EyeLookOutRight", "EyeLookUpRight",
+    "EyeSquintRight", "EyeWideRight", "JawForward", "JawRight", "JawLeft", "JawOpen", "MouthClose", "MouthFunnel",
+    "MouthPucker", "MouthRight", "MouthLeft", "MouthSmileLeft", "MouthSmileRight", "MouthFrownLeft",
+    "MouthFrownRight", "MouthDimpleLeft", "MouthDimpleRight", "MouthStretchLeft", "MouthStretchRight",
+    "MouthRollLower", "MouthRollUpper", "MouthShrugLower", "MouthShrugUpper", "MouthPressLeft", "MouthPressRight",
+    "MouthLowerDownLeft", "MouthLowerDownRight", "MouthUpperUpLeft", "MouthUpperUpRight", "BrowDownLeft",
+    "BrowDownRight", "BrowInnerUp", "BrowOuterUpLeft", "BrowOuterUpRight", "CheekPuff", "CheekSquintLeft",
+    "CheekSquintRight", "NoseSneerLeft", "NoseSneerRight", "TongueOut", "HeadYaw", "HeadPitch", "HeadRoll",
+    "LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll", "RightEyeYaw", "RightEyePitch", "RightEyeRoll",
+)
+
+
+def live_link_face_name(name):
+    """The Live Link Face column of an ARKit blendshape name (``mouthSmile_L`` -> ``MouthSmileLeft``,
+    ``cheekPuff_L`` -> ``CheekPuff``: the app has one cheek puff), or None if it has none."""
+    base = str(name)
+    for suffix, side in (("_L", "Left"), ("_R", "Right"), ("Left", "Left"), ("Right", "Right")):
+        if base.endswith(suffix):
+            base, sided = base[: -len(suffix)], side
+            break
+    else:
+        sided = ""
+    column = base[:1].upper() + base[1:] + sided
+    if column in LIVE_LINK_FACE_COLUMNS:
+        return column
+    column = base[:1].upper() + base[1:]
+    return column if column in LIVE_LINK_FACE_COLUMNS else None
+
+
+def write_live_link_face_csv(path, arkit, names, fps, source=None):
+    """Write ARKit weights as a Live Link Face take CSV (:data:`LIVE_LINK_FACE_COLUMNS`), atomically.
+
+    Row t is frame t at ``fps`` from timecode 00:00:00:00: ``Timecode`` is ``HH:MM:SS:FF.000``
+    (FF the frame within the second), ``BlendShapeCount`` 61. Each ARKit name goes to its
+    column (:func:`live_link_face_name`; names sharing a column, e.g. ``cheekPuff_L`` and
+    ``cheekPuff_R``, are averaged); columns the rig lacks (eyes, brows, head) are 0.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    arkit : (T, B) array_like of float
+        ARKit weights (:func:`arkit_weights`).
+    names : sequence of str, (B,)
+    fps : float
+        A whole number of frames per second (the timecode counts frames).
+    source : str, optional
+        Named in error messages.
+
+    Returns
+    -------
+    (T, 61) ndarray
+        The values written.
+
+    Raises
+    ------
+    InputError
+        As :func:`write_weights_csv`, fps not a whole number, or a name with no column.
+    """
+    where = path if source is None else source
+    A, names, fps = _check_weights(arkit, names, fps, where)
+    if fps != round(fps):
+        raise InputError(f"a Live Link Face timecode counts whole frames; fps {fps} is not a whole number", where)
+    unknown = [n for n in names if live_link_face_name(n) is None]
+    if unknown:
+        raise InputError(f"no Live Link Face column for the blendshapes {unknown}", where)
+    out = np.zeros((len(A), len(LIVE_LINK_FACE_COLUMNS)))
+    counts = np.zeros(len(LIVE_LINK_FACE_COLUMNS))
+    for b, name in enumerate(names):
+        c = LIVE_LINK_FACE_COLUMNS.index(live_link_face_name(name))
+        out[:, c] += A[:, b]
+        counts[c] += 1
+    out /= np.maximum(counts, 1)
+    rate = int(round(fps))
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["Timecode", "BlendShapeCount", *LIVE_LINK_FACE_COLUMNS])
+    for t, row in enumerate(out):
+        seconds, frame = divmod(t, rate)
+        timecode = f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}:{frame:02d}.000"
+        writer.writerow([timecode, len(LIVE_LINK_FACE_COLUMNS), *(f"{v:.7g}" for v in row)])
+    write_text(path, buf.getvalue())
+    return out
+
+
+def read_live_link_face_csv(path):
+    """Read a Live Link Face take CSV (the file does not state its frame rate).
+
+    Returns
+    -------
+    timecodes : list of (int, int)
+        (seconds since 00:00:00, frame within the second) per row.
+    values : (T, C) float
+    columns : list of str
+
+    Raises
+    ------
+    InputError
+        The header does not start with ``Timecode,BlendShapeCount`` or a row is malformed.
+    """
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    if not rows or rows[0][:2] != ["Timecode", "BlendShapeCount"]:
+        raise InputError("not a Live Link Face CSV: the header must start with Timecode,BlendShapeCount", path)
+    columns = rows[0][2:]
+    timecodes, values = [], []
+    for n, row in enumerate(rows[1:], start=2):
+        try:
+            hh, mm, ss, ff = row[0].split(":")
+            timecodes.append((int(hh) * 3600 + int(mm) * 60 + int(ss), int(float(ff))))
+            values.append([float(v) for v in row[2:]])
+        except ValueError:
+            raise InputError(f"line {n} is not a Live Link Face row", path) from None
+        if len(values[-1]) != len(columns):
+            raise InputError(f"line {n} has {len(row)} fields, the header {len(columns) + 2}", path)
+    return timecodes, np.array(values, dtype=float).reshape(len(values), len(columns)), columns

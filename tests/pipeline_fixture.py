@@ -24,7 +24,7 @@ import pytest
 from workflow_helpers import REPO, run_snakemake
 
 #: What the snapshot holds: the workflow and the library it imports.
-SNAPSHOT = ("Snakefile", "config.yaml", "workflow", "profiles", "lipsync")
+SNAPSHOT = ("Snakefile", "config.yaml", "workflow", "profiles", "lipsync", "player")
 CHARACTER = "actor"
 N_SENTENCES = 3
 GRID_CLIP = "bbaf2n"

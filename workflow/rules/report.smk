@@ -1,4 +1,17 @@
+from lipsync.player import BUNDLE, PLAYER_SCRIPT
+
 REPORT_TRAJECTORIES = list(UTTERANCES)[:3]
+
+
+def player_bundle(wildcards):
+    """The report's 3D player, bundled by the set-up (`make env`: npm ci, npm run build)."""
+    from snakemake.exceptions import WorkflowError
+
+    path = os.path.join(workflow.basedir, BUNDLE)
+    if not os.path.isfile(path):
+        raise WorkflowError(f"the report's 3D player is not built ({path} is missing): run `make env` "
+                            "(npm ci, npm run build), or set export: {gltf: false}")
+    return [path]
 
 
 rule report:
@@ -19,8 +32,10 @@ rule report:
         if config["preview"]["enabled"]
         else [],
         evaluation=expand(f"{RESULTS}/evaluation/{{character}}/evaluation.json", character=CHARACTERS),
+        player=player_bundle if EXPORT["gltf"] else [],
     output:
-        f"{RESULTS}/report.html",
+        report=f"{RESULTS}/report.html",
+        player=[f"{RESULTS}/{PLAYER_SCRIPT}"] if EXPORT["gltf"] else [],
     params:
         code=code_hash("report"),
         characters=list(CHARACTERS),

@@ -43,6 +43,18 @@ def arkit_csv_path(character, utt):
     return f"{RESULTS}/weights_export/{character}/{utt}.arkit.csv"
 
 
+def live_link_csv_path(character, utt):
+    return f"{RESULTS}/weights_export/{character}/{utt}.livelinkface.csv"
+
+
+def gltf_path(character, utt):
+    return f"{RESULTS}/gltf/{character}/{utt}.glb"
+
+
+def arkit_gltf_path(character, utt):
+    return f"{RESULTS}/gltf/{character}/{utt}.arkit.glb"
+
+
 def align_manifest(batch):
     return f"{RESULTS}/manifests/align/{batch}.tsv"
 
@@ -91,7 +103,22 @@ def _animate_outputs(character, batch, ids):
         outputs["weights_json"] = [weights_json_path(character, u) for u in ids]
     if EXPORT["arkit_weights"] and character in ARKIT_CHARACTERS:
         outputs["arkit_csv"] = [arkit_csv_path(character, u) for u in ids]
+        outputs["live_link_csv"] = [live_link_csv_path(character, u) for u in ids]
+    if EXPORT["gltf"]:
+        from lipsync.player import twin_path
+
+        outputs["gltf"] = [gltf_path(character, u) for u in ids]
+        outputs["gltf_script"] = [str(twin_path(gltf_path(character, u))) for u in ids]
+        if EXPORT["arkit_weights"] and character in ARKIT_CHARACTERS:
+            outputs["arkit_gltf"] = [arkit_gltf_path(character, u) for u in ids]
     return outputs
+
+
+def _rig_inputs(character):
+    """The character's files, for the ARKit .glb (its morph targets are the rig's blendshapes)."""
+    if EXPORT["gltf"] and EXPORT["arkit_weights"] and character in ARKIT_CHARACTERS:
+        return [str(p) for p in character_files(CHARACTERS[character])]
+    return []
 
 
 def missing_batch_files():
@@ -172,11 +199,13 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 model=f"{RESULTS}/model/{_character}/phonemes.json",
                 smoothing=f"{RESULTS}/model/{_character}/smoothing.json",
                 sculpts=sculpts_manifest(_character),
+                rig=_rig_inputs(_character),
             output:
                 **_animate_outputs(_character, _batch, _ids),
             params:
                 code=code_hash("animate"),
                 ids=_ids,
+                character=CHARACTERS[_character] if _rig_inputs(_character) else None,
                 texts=[UTTERANCES[u].text or UTTERANCES[u].transcript or "" for u in _ids],
                 synthesis=settings("synthesis"),
                 export=settings("export"),

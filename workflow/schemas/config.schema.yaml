@@ -192,6 +192,12 @@ properties:
         type: boolean
         default: true
         description: ARKit-named weights per frame, for characters drafted from an ARKit rig
+          (CSV, a Live Link Face take CSV and, with gltf, an ARKit-named .glb)
+      gltf:
+        type: boolean
+        default: true
+        description: each line also as binary glTF 2.0 (morph targets + weights animation,
+          results/gltf/<character>/<id>.glb), played in 3D in the report
   preview:
     type: object
     additionalProperties: false

@@ -17,7 +17,8 @@ from lipsync.provenance import file_hash
 from lipsync.runlog import logged
 from lipsync.synthesis import synthesize_trajectory
 from lipsync.usd_export import write_animated_mesh
-from lipsync.weights_export import sculpt_names, write_arkit_csv, write_weights_csv, write_weights_json
+from lipsync.weights_export import (sculpt_names, write_arkit_csv, write_live_link_face_csv, write_weights_csv,
+                                    write_weights_json)
 
 with logged(snakemake.log[0]) as log:
     inp, out, params = snakemake.input, snakemake.output, snakemake.params
@@ -32,6 +33,11 @@ with logged(snakemake.log[0]) as log:
     names = sculpt_names(len(sculpts["sculpts"]))
     blendshapes = dict(zip(names, sculpts["sculpts"])) if export["blendshapes"] else None
     hashes = {"characterHash": file_hash(sculpts_file), "modelHash": file_hash(inp.model)}
+    if "arkit_gltf" in out.keys():  # the ARKit .glb's morph targets are the rig's blendshapes
+        from lipsync.characters import load_character
+        from lipsync.drafting import load_rig
+
+        rig = load_rig(load_character(params.character))
     for k, utt in enumerate(params.ids):
         alignment = read_textgrid(alignments[utt]["textgrid"])
         weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)
@@ -52,11 +58,24 @@ with logged(snakemake.log[0]) as log:
             write_weights_csv(out.weights_csv[k], weights, names, fps)
             write_weights_json(out.weights_json[k], weights, names, fps)
         if "arkit_csv" in out.keys():
-            write_arkit_csv(
+            arkit = write_arkit_csv(
                 out.arkit_csv[k], weights, sculpts["weights"], [str(n) for n in sculpts["weight_names"]], fps,
                 neutral_index=int(sculpts["neutral_index"]), source=utt,
             )
+            write_live_link_face_csv(out.live_link_csv[k], arkit, [str(n) for n in sculpts["weight_names"]], fps,
+                                     source=utt)
+        if "gltf" in out.keys():
+            from lipsync.gltf_export import write_arkit_glb, write_sculpts_glb
+            from lipsync.player import write_glb_script
+
+            meta = {"utterance": utt, "text": params.texts[k], "character": str(sculpts["name"]), **hashes}
+            write_glb_script(write_sculpts_glb(out.gltf[k], sculpts, weights, fps, audio_path=alignments[utt]["wav"],
+                                               custom_data=meta))
+            if "arkit_gltf" in out.keys():
+                write_arkit_glb(out.arkit_gltf[k], sculpts, rig, weights, fps, audio_path=alignments[utt]["wav"],
+                                audio_name=f"{utt}.wav", custom_data=meta)
         log.info("%s: %d frames at %g fps, lambda %g, %d points; blend %.1f ms, USD write %.1f ms a frame",
                  utt, len(weights), fps, lam, points.shape[1], 1e3 * (blended - start) / len(weights),
                  1e3 * (written - blended) / len(weights))
-    write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories})
+    write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories,
+                                              **({"gltf": out.gltf} if "gltf" in out.keys() else {})})

@@ -36,6 +36,7 @@ with logged(snakemake.log[0]):
         return files
 
     usd = listed(inp.animation, "usd")
+    gltf = listed(inp.animation, "gltf") if inp.player else {}
     previews = listed(inp.previews, "preview") if inp.previews else {}
     rows = []
     for character in characters:
@@ -43,13 +44,15 @@ with logged(snakemake.log[0]):
             row = {"id": utt, "character": character, "text": par.utterances[utt], "usd": usd[character, utt]}
             if previews:
                 row["preview"] = previews[character, utt]
+            if gltf:
+                row["gltf"] = gltf[character, utt]
             rows.append(row)
     evaluation = []
     for character, path in per_character(inp.evaluation).items():
         for method, metrics in json.loads(Path(path).read_text())["methods"].items():
             evaluation.append({"character": character, "method": method, **metrics})
     build_report(
-        snakemake.output[0],
+        snakemake.output.report,
         title="lipsync run",
         summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": len(utterances)},
         contact_sheet=inp.contact_sheet,
@@ -61,4 +64,5 @@ with logged(snakemake.log[0]):
         evaluation=pd.DataFrame(evaluation),
         bench=sorted(str(p) for p in Path(par.bench_dir).glob("*.json")),
         utterances=rows,
+        player_script=inp.player[0] if inp.player else None,
     )
