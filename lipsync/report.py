@@ -414,7 +414,7 @@ PAGE_SCRIPT = """
   });
   var m = /(?:^#|&)play=([^&]+)(?:&t=([0-9.]+))?/.exec(location.hash);
   var el = m && document.getElementById(decodeURIComponent(m[1]));
-  if (el) { el.scrollIntoView(); open(el, parseFloat(m[2] || "0")); }
+  if (el) { el.scrollIntoView({ block: "nearest" }); open(el, parseFloat(m[2] || "0")); }
 })();
 """
 

@@ -1,5 +1,6 @@
 import base64
 import json
+import re
 import shutil
 import subprocess
 from html.parser import HTMLParser
@@ -9,6 +10,7 @@ from urllib.parse import unquote
 import numpy as np
 import pandas as pd
 import pytest
+from pipeline_fixture import CHARACTER, GRID_CLIP, pipeline_run  # noqa: F401
 
 from lipsync.errors import InputError
 from lipsync.report import (
@@ -327,3 +329,127 @@ def test_chromium_screenshot_not_blank(tmp_path, report):
     assert len(np.unique(img.reshape(-1, 3)[::7], axis=0)) > 200
     # contact sheet and further pictures reach down the page: no empty lower half
     assert (np.abs(img[1000:].astype(int) - 255).sum(axis=2) > 30).mean() > 0.01
+
+
+# --------------------------------------------------------------------------- the 3D player
+
+
+def test_player_cells_and_script(tmp_path, inputs):
+    from lipsync.player import PLAYER_SCRIPT, write_glb_script
+
+    res = tmp_path / "results"
+    glb = res / "gltf" / "ict_facekit" / "bbaf2n.glb"
+    glb.parent.mkdir(parents=True)
+    glb.write_bytes(b"glTF" + b"\0" * 16)
+    write_glb_script(glb)
+    bundle = tmp_path / "player.js"
+    bundle.write_text("window.lipsyncPlayer = {};\n")
+    rows = [{"id": "bbaf2n", "character": "ict_facekit", "gltf": glb},
+            {"id": "gone", "character": "ict_facekit", "gltf": res / "gltf" / "ict_facekit" / "gone.glb"}]
+    page = build_report(res / "report.html", utterances=rows, player_script=bundle).read_text()
+    tags = _parse(page).tags
+    players = [a for t, a in tags if t == "div" and a.get("class") == "player"]
+    assert players == [{"class": "player", "id": "3d-ict_facekit-bbaf2n", "data-glb": "gltf/ict_facekit/bbaf2n.glb",
+                        "data-script": "gltf/ict_facekit/bbaf2n.glb.js"}]
+    assert "gone.glb missing" in page
+    scripts = [a for t, a in tags if t == "script"]
+    assert scripts == [{}]  # one inline script, nothing fetched at load
+    assert f'"{PLAYER_SCRIPT}"' in page and "http" not in page
+    assert (res / PLAYER_SCRIPT).read_text() == bundle.read_text()
+    # without the bundle the .glb is only linked
+    page = build_report(res / "plain.html", utterances=rows).read_text()
+    assert 'class="player"' not in page and "<script" not in page and 'href="gltf/ict_facekit/bbaf2n.glb"' in page
+
+
+def test_error_player_bundle_missing(tmp_path):
+    with pytest.raises(InputError, match="3D player is not built") as exc:
+        build_report(tmp_path / "r.html", player_script=tmp_path / "none.js")
+    assert "none.js" in str(exc.value)
+    assert not (tmp_path / "r.html").exists()
+
+
+# Chromium's own notes on its software GL (not the page's): left out of the console check
+_BROWSER_NOTES = ("GL Driver Message", "software WebGL", "GPU stall")
+
+
+def _open_player(exe, profile, url, *args):
+    """Chromium on ``url`` (a #play= address); (stdout, the page's console lines)."""
+    out = _run_chromium(exe, profile, url, "--enable-unsafe-swiftshader", "--enable-logging=stderr", "--v=0",
+                        "--window-size=1280,2400", "--hide-scrollbars", *args)
+    console = [line for line in out.stderr.splitlines()
+               if ":CONSOLE" in line and not any(note in line for note in _BROWSER_NOTES)]
+    return out, console
+
+
+def _player_state(dom, ident):
+    tag = re.search(r'<div class="player" id="%s"[^>]*>' % re.escape(ident), dom)
+    assert tag, "the player is not in the page"
+    return dict(re.findall(r'data-([a-z]+)="([^"]*)"', tag.group(0)))
+
+
+def test_player_plays_the_line_in_chromium(tmp_path, pipeline_run):  # noqa: F811
+    """The report opened from disk: the player loads the .glb's twin, shows the face, and the mouth
+    moves between two playback times as the trajectory says; no console message."""
+    import cv2
+
+    from lipsync.gltf_export import read_glb
+
+    exe = _chromium()
+    results = pipeline_run.results
+    ident = f"3d-{CHARACTER}-grid_{GRID_CLIP}"
+    glb = read_glb(results / "gltf" / CHARACTER / f"grid_{GRID_CLIP}.glb")
+    # two times: a still frame, and the frame whose mouth is farthest from it
+    a = 6
+    moved = np.abs(np.einsum("tk,knd->tnd", glb["weights"] - glb["weights"][a], glb["offsets"])).max(axis=(1, 2))
+    b = int(np.argmax(moved))
+    times = [a / glb["extras"]["fps"], b / glb["extras"]["fps"]]
+    url = f"{(results / 'report.html').as_uri()}#play={ident}&t="
+
+    out, console = _open_player(exe, tmp_path / "p0", url + f"{times[0]:.4f}", "--dump-dom")
+    state = _player_state(out.stdout, ident)
+    assert state["state"] == "ready", (state, out.stderr[-3000:])
+    assert abs(float(state["time"]) - times[0]) < 1e-3 and state["frames"] == str(len(glb["weights"]))
+    assert console == []
+    x, y, w, h = map(int, state["rect"].split(","))
+
+    shots = []
+    for k, t in enumerate(times):
+        shot = tmp_path / f"shot{k}.png"
+        out, console = _open_player(exe, tmp_path / f"p{k + 1}", url + f"{t:.4f}", f"--screenshot={shot}")
+        assert shot.is_file(), out.stderr[-2000:]
+        assert console == []
+        shots.append(cv2.imread(str(shot))[y + 2:y + h - 2, x + 2:x + w - 2].astype(int))  # inside the border
+    # the canvas shows the face: lit pixels of many shades on the dark background
+    background = np.array([0x33, 0x2A, 0x24])  # BGR of the player's background
+    face = np.abs(shots[0] - background).sum(axis=2) > 40
+    assert 0.1 < face.mean() < 0.9
+    assert len(np.unique(shots[0][face] // 8, axis=0)) > 30
+    # the two times differ, mostly in the lower part of the face (the mouth and jaw; the performer's
+    # key-shapes also move the face outline a little)
+    changed = np.abs(shots[1] - shots[0]).sum(axis=2) > 30
+    assert changed.sum() > 500
+    rows = np.flatnonzero(face.any(axis=1))
+    middle = rows[0] + 0.5 * (rows[-1] - rows[0])
+    ys = np.nonzero(changed)[0]
+    assert (ys > middle).mean() > 0.7, (rows[[0, -1]], np.percentile(ys, [5, 50, 95]))
+
+
+def test_player_fetches_the_glb_from_a_server(tmp_path, pipeline_run):  # noqa: F811
+    import functools
+    import http.server
+    import threading
+
+    exe = _chromium()
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(pipeline_run.results))
+    handler.log_message = lambda *args: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        ident = f"3d-{CHARACTER}-line_text"
+        url = f"http://127.0.0.1:{server.server_address[1]}/report.html#play={ident}&t=0.5"
+        out, console = _open_player(exe, tmp_path / "p", url, "--dump-dom")
+    finally:
+        server.shutdown()
+    assert _player_state(out.stdout, ident)["state"] == "ready", out.stderr[-3000:]
+    assert console == []
