@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import REPO
 from numpy.testing import assert_allclose, assert_array_equal
 
 from lipsync.errors import InputError
@@ -225,3 +226,52 @@ def test_write_arkit_csv_errors_leave_nothing(tmp_path, drafts):
     with pytest.raises(InputError, match="draft weights for 6"):
         write_arkit_csv(path, np.ones((2, 5)), drafts, [f"n{b}" for b in range(9)], fps=25)
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- Live Link Face CSV
+
+
+def test_live_link_face_csv_layout(tmp_path):
+    from lipsync.weights_export import (LIVE_LINK_FACE_COLUMNS, read_live_link_face_csv,
+                                        write_live_link_face_csv)
+
+    names = ["jawOpen", "mouthSmile_L", "mouthSmile_R", "mouthLeft", "cheekPuff_L", "cheekPuff_R"]
+    A = np.random.default_rng(2).uniform(0, 1, (65, len(names)))
+    path = tmp_path / "line.livelinkface.csv"
+    written = write_live_link_face_csv(path, A, names, 30)
+    header = path.read_text().splitlines()[0].split(",")
+    assert header[:2] == ["Timecode", "BlendShapeCount"] and len(header) == 63 and header[-1] == "RightEyeRoll"
+    timecodes, values, columns = read_live_link_face_csv(path)
+    assert columns == list(LIVE_LINK_FACE_COLUMNS) and values.shape == (65, 61)
+    assert timecodes[0] == (0, 0) and timecodes[29] == (0, 29) and timecodes[30] == (1, 0) and timecodes[64] == (2, 4)
+    assert path.read_text().splitlines()[31].startswith("00:00:01:00.000,61,")
+    col = {c: k for k, c in enumerate(columns)}
+    assert_allclose(values[:, col["JawOpen"]], A[:, 0], rtol=1e-6)
+    assert_allclose(values[:, col["MouthSmileRight"]], A[:, 2], rtol=1e-6)
+    assert_allclose(values[:, col["MouthLeft"]], A[:, 3], rtol=1e-6)
+    assert_allclose(values[:, col["CheekPuff"]], (A[:, 4] + A[:, 5]) / 2, rtol=1e-6)  # one cheek puff in ARKit
+    assert_allclose(values[:, col["EyeBlinkLeft"]], 0)
+    assert_allclose(written, values, rtol=1e-6)
+
+
+def test_live_link_face_names_of_the_ict_rig():
+    import yaml
+
+    from lipsync.weights_export import live_link_face_name
+
+    doc = yaml.safe_load((REPO / "characters" / "ict_facekit" / "character.yaml").read_text())
+    columns = [live_link_face_name(n) for n in doc["drafting"]["names"]]
+    assert None not in columns and len(set(columns)) == 28  # the two cheek puffs share one
+
+
+def test_error_live_link_face_csv(tmp_path):
+    from lipsync.weights_export import read_live_link_face_csv, write_live_link_face_csv
+
+    with pytest.raises(InputError, match="no Live Link Face column for the blendshapes \\['smirk'\\]"):
+        write_live_link_face_csv(tmp_path / "a.csv", np.ones((3, 2)), ["jawOpen", "smirk"], 30)
+    with pytest.raises(InputError, match="not a whole number"):
+        write_live_link_face_csv(tmp_path / "a.csv", np.ones((3, 1)), ["jawOpen"], 29.97)
+    assert not (tmp_path / "a.csv").exists()
+    (tmp_path / "b.csv").write_text("time,frame,jawOpen\n0,0,1\n")
+    with pytest.raises(InputError, match="not a Live Link Face CSV"):
+        read_live_link_face_csv(tmp_path / "b.csv")

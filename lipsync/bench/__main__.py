@@ -7,7 +7,7 @@ import sys
 
 from lipsync.bench import write_result
 
-BENCHMARKS = ("frontend", "alignment", "keyshapes", "meshik", "crossmap", "synthesis", "usd", "quality", "batch")
+BENCHMARKS = ("frontend", "alignment", "keyshapes", "meshik", "crossmap", "synthesis", "usd", "gltf", "quality", "batch")
 
 
 def run(name, argv):
