@@ -35,7 +35,6 @@ float32 (weights need not lie in [0, 1]). :func:`read_glb` reads a file back.
 """
 
 import json
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -259,7 +258,7 @@ class _Blob:
         acc = pygltflib.Accessor(bufferView=self.view(packed, target, stride), componentType=_component(array),
                                  normalized=normalized or None, count=count, type=kind)
         if bounds:
-            acc.min, acc.max = _bounds(rows, normalized)
+            acc.min, acc.max = _bounds(rows)
         return self._add(acc)
 
     def sparse(self, values, ids, n, normalized=False):
@@ -267,10 +266,11 @@ class _Blob:
         import pygltflib
 
         id_type = np.uint16 if n <= 65535 else np.uint32
+        # the bounds of the whole accessor: the vertices left out are zeros
         full_min, full_max = _bounds(np.vstack([values, np.zeros((1, 3), values.dtype)]) if len(ids) < n
-                                     else values, normalized)
-        acc = pygltflib.Accessor(byteOffset=None, componentType=_component(values), normalized=normalized or None, count=n,
-                                 type="VEC3", min=full_min, max=full_max)
+                                     else values)
+        acc = pygltflib.Accessor(byteOffset=None, componentType=_component(values), normalized=normalized or None,
+                                 count=n, type="VEC3", min=full_min, max=full_max)
         acc.sparse = pygltflib.Sparse(
             count=len(ids),
             indices=pygltflib.AccessorSparseIndices(bufferView=self.view(ids.astype(id_type)),
@@ -301,6 +301,8 @@ def _build(rest, faces, names, offsets, weights, fps, quantize, up_axis, animati
                                  target=_ARRAY_BUFFER, stride=8, bounds=True)
         normal = blob.accessor(_quantize(normals, 1.0, _I8), "VEC3", normalized=True, target=_ARRAY_BUFFER,
                                stride=4)
+        if up_axis == "Z":  # the node rotates the dequantised mesh: translate by the rotated centre
+            centre = np.array([centre[0], centre[2], -centre[1]])
         node.translation, node.scale = [float(c) for c in centre], [half] * 3
         gltf.extensionsUsed = gltf.extensionsRequired = [QUANTIZATION]
     else:
@@ -314,7 +316,7 @@ def _build(rest, faces, names, offsets, weights, fps, quantize, up_axis, animati
     for offset in offsets:
         if quantize:
             values = _quantize(offset, half, _I16)
-            moving = np.flatnonzero(np.any(values != 0, axis=1))
+            moving = np.flatnonzero((values[:, 0] != 0) | (values[:, 1] != 0) | (values[:, 2] != 0))
         else:
             values = offset.astype(np.float32)
             moving = np.flatnonzero(np.linalg.norm(offset, axis=1) > 1e-7 * diagonal)
@@ -352,9 +354,8 @@ def vertex_normals(V, F):
     """Unit vertex normals (n, 3): area-weighted sums of the triangle normals (zero if none)."""
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F)
     face_n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # length = 2 x area
-    N = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(N, F[:, k], face_n)
+    ids = F.T.ravel()  # np.bincount sums per vertex many times faster than np.add.at
+    N = np.stack([np.bincount(ids, np.tile(face_n[:, d], 3), minlength=len(V)) for d in range(3)], axis=1)
     length = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, length, out=np.zeros_like(N), where=length > 0)
 
@@ -372,11 +373,12 @@ def _component(array):
     raise TypeError(f"no glTF component type for {np.asarray(array).dtype}")
 
 
-def _bounds(rows, normalized):
-    rows = np.asarray(rows)
-    if np.issubdtype(rows.dtype, np.integer):  # glTF: integer bounds are the stored integers
-        return rows.min(axis=0).astype(int).tolist(), rows.max(axis=0).astype(int).tolist()
-    return rows.min(axis=0).astype(float).tolist(), rows.max(axis=0).astype(float).tolist()
+def _bounds(rows):
+    """Per-component min and max of (count, width) rows, as glTF lists."""
+    # numpy reduces the columns of a transposed copy far faster than along the rows of (n, 3)
+    columns = np.ascontiguousarray(np.asarray(rows).reshape(len(rows), -1).T)
+    kind = int if np.issubdtype(columns.dtype, np.integer) else float  # integer bounds: the stored integers
+    return columns.min(axis=1).astype(kind).tolist(), columns.max(axis=1).astype(kind).tolist()
 
 
 # ---------------------------------------------------------------- checks of the input
@@ -497,17 +499,6 @@ def _view_rows(gltf, blob, view_index, offset, count, width, dtype):
         np.frombuffer(blob, dtype=dtype, offset=start, count=(count - 1) * stride // dtype.itemsize + width),
         shape=(count, width), strides=(stride, dtype.itemsize))
     return np.array(rows)
-
-
-def glb_chunks(path):
-    """The JSON chunk (dict) and the length of the binary chunk of a ``.glb``, for quick checks."""
-    data = Path(path).read_bytes()
-    if data[:4] != GLB_MAGIC:
-        raise InputError("not a binary glTF (.glb) file", path)
-    json_len = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + json_len])
-    bin_len = struct.unpack_from("<I", data, 20 + json_len)[0] if len(data) > 20 + json_len else 0
-    return doc, bin_len
 
 
 def _get(obj, key):

@@ -120,14 +120,21 @@ def test_audio_beside_and_named(tmp_path, anim, wav):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["line.arkit.glb", "line.glb", "line.wav"]
 
 
-def test_up_axis_z_is_rotated_to_y(tmp_path, anim):
-    gltf = read_glb(_write(tmp_path / "line.glb", anim, up_axis="Z"))["gltf"]
+@pytest.mark.parametrize("quantize", [True, False])
+def test_up_axis_z_is_rotated_to_y(tmp_path, anim, quantize):
+    back = read_glb(_write(tmp_path / "line.glb", anim, up_axis="Z", quantize=quantize))
+    gltf = back["gltf"]
     q = np.array(gltf.nodes[0].rotation)  # x, y, z, w: -90 degrees about X takes +Z to +Y
     x, y, z, w = q
     R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     assert_allclose(R @ [0, 0, 1], [0, 1, 0], atol=1e-12)
+    # where a viewer puts the vertices: translation + rotation (scale (v)), read_glb's rest being
+    # translation + scale (v)
+    shift = np.array(gltf.nodes[0].translation or [0.0, 0.0, 0.0])
+    world = (back["rest"] - shift) @ R.T + shift
+    assert_allclose(world, anim["rest"] * 0.01 @ R.T, atol=2e-6)
 
 
 def test_vertex_normals_of_a_cube_corner_point_outwards():
