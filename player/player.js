@@ -43,6 +43,29 @@ window.lipsyncGlbLoaded = function (script, b64) {
   if (script && script.lipsyncResolve) script.lipsyncResolve(b64);
 };
 
+// World bounds of the vertices a morph target moves by over a tenth of the largest move of all.
+function movingBox(root) {
+  const box = new Box3();
+  const p = new Vector3();
+  const meshes = [];
+  root.updateMatrixWorld(true);
+  root.traverse((mesh) => { if (mesh.isMesh && mesh.geometry.morphAttributes.position) meshes.push(mesh); });
+  const length = (t, i) => Math.hypot(t.getX(i), t.getY(i), t.getZ(i));
+  let top = 0;
+  for (const mesh of meshes) {
+    for (const t of mesh.geometry.morphAttributes.position) for (let i = 0; i < t.count; i++) top = Math.max(top, length(t, i));
+  }
+  for (const mesh of meshes) {
+    const base = mesh.geometry.attributes.position;
+    for (const t of mesh.geometry.morphAttributes.position) {
+      for (let i = 0; i < t.count; i++) {
+        if (top > 0 && length(t, i) > 0.1 * top) box.expandByPoint(p.fromBufferAttribute(base, i).applyMatrix4(mesh.matrixWorld));
+      }
+    }
+  }
+  return box.isEmpty() ? null : box;
+}
+
 // Open the player in `element` (data-glb, data-script); `startTime` seconds shown first.
 async function open(element, startTime = 0) {
   if (element.lipsyncPlayer) return element.lipsyncPlayer;
@@ -67,12 +90,15 @@ async function open(element, startTime = 0) {
   key.position.set(0.4, 0.6, 1.0);
   scene.add(key);
 
-  // frame the face: the head looks down +Z (lipsync characters), camera in front of it
+  // frame what moves (the mouth and jaw; a head with shoulders would leave it small) with a
+  // margin, seen from the front: lipsync characters look down +Z
   const box = new Box3().setFromObject(gltf.scene);
-  const centre = box.getCenter(new Vector3());
-  const extent = box.getSize(new Vector3());
-  const camera = new PerspectiveCamera(30, 1, extent.length() / 100, extent.length() * 10);
-  const distance = (0.5 * Math.max(extent.x, extent.y)) / Math.tan((15 * Math.PI) / 180) * 1.1;
+  const moving = movingBox(gltf.scene) || box;
+  const centre = moving.getCenter(new Vector3());
+  const extent = moving.getSize(new Vector3());
+  const span = box.getSize(new Vector3()).length();
+  const camera = new PerspectiveCamera(30, 1, span / 100, span * 10);
+  const distance = (0.7 * Math.max(extent.x, extent.y)) / Math.tan((15 * Math.PI) / 180);
   camera.position.set(centre.x, centre.y, box.max.z + distance);
   const controls = new OrbitControls(camera, canvas);
   controls.target.copy(centre);

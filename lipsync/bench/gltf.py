@@ -1,6 +1,6 @@
 """Benchmark of the glTF output and the report's 3D player, on a finished run.
 
-``python -m lipsync.bench gltf [--results results] [--repeats 3]``
+``python -m lipsync.bench gltf [--results results] [--repeats 3] [--frames 300] [--data DIR]``
 
 Per character of the run (medians over its lines):
 
@@ -8,6 +8,10 @@ Per character of the run (medians over its lines):
   blendshape variant) of the same lines; the ARKit ``.glb`` where there is one;
 - the time :func:`lipsync.gltf_export.write_sculpts_glb` takes for one line (rewritten into a
   scratch folder from the run's trajectory and sculpts) and its script twin;
+
+the ICT head animated as in the ``usd`` benchmark (all its blendshapes under the same smooth
+random weights, ``--frames`` at 25 fps): ``.glb`` size and MB per second, quantised and float32,
+against the ``.usdc`` point cache of the same animation (``--data``, the shared data folder);
 
 and the report page: Chromium (headless) loads ``report.html`` from disk ``repeats`` times;
 ``load_ms`` is the page's own navigation timing (``loadEventEnd``), with the number of lines
@@ -82,6 +86,35 @@ def _write_time(results, character, repeats):
             "morph_targets": int(len(sculpts["sculpts"]))}
 
 
+def _ict_rig(data, frames, repeats):
+    from lipsync.bench.usd import FPS, _animation
+    from lipsync.gltf_export import write_glb
+    from lipsync.render import triangulate
+    from lipsync.usd_export import write_animated_mesh
+
+    folder = data / "ict_facekit" / "FaceXModel"
+    if not folder.is_dir():
+        return {}
+    rest, counts, indices, sculpts, weights, points = _animation(folder, frames)
+    seconds = frames / FPS
+    out = {"frames": frames, "fps": FPS, "vertices": len(rest), "morph_targets": len(sculpts)}
+    with tempfile.TemporaryDirectory() as scratch:
+        usd = write_animated_mesh(Path(scratch) / "a.usdc", points, counts, indices, FPS)
+        out["usdc_point_cache_MB_per_s"] = usd.stat().st_size / 1e6 / seconds
+        for name, quantize in (("quantized", True), ("float32", False)):
+            path = Path(scratch) / f"{name}.glb"
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                write_glb(path, rest, triangulate(counts, indices), sculpts, weights, FPS, quantize=quantize)
+                times.append(time.perf_counter() - t0)
+            mb = path.stat().st_size / 1e6
+            out[name] = {"file_MB": mb, "MB_per_second_of_animation": mb / seconds,
+                         "share_of_point_cache": mb / seconds / out["usdc_point_cache_MB_per_s"],
+                         "write_s": statistics.median(times)}
+    return out
+
+
 def _page_load(results, repeats):
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     report = results / "report.html"
@@ -116,6 +149,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m lipsync.bench gltf")
     parser.add_argument("--results", default="results")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--data", type=Path, default=None)
     args = parser.parse_args(argv)
     results = Path(args.results)
     out = {"results": str(results.resolve()), "characters": {}}
@@ -124,4 +159,8 @@ def main(argv=None):
         if sizes:
             out["characters"][folder.name] = {**sizes, **_write_time(results, folder.name, args.repeats)}
     out["report"] = _page_load(results, args.repeats)
+    from lipsync.bench import data_dir
+
+    out["ict_rig"] = _ict_rig(args.data or data_dir(), args.frames, args.repeats)
+    out["note"] = "measured on a shared 2-core machine under load from other jobs"
     return out
