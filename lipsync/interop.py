@@ -104,7 +104,9 @@ def expectations(results, character=None, utterance=None, out_dir="."):
     layer.Save()
 
     glb_doc = read_glb(glb)
-    return {
+    arkit = glb.with_name(f"{utterance}.arkit.glb")
+    arkit_doc = {"arkit_glb": str(arkit.resolve()), "arkit_shape_keys": read_glb(arkit)["names"]} if arkit.is_file() else {}
+    return {**arkit_doc,
         "character": character, "utterance": utterance, "usd": str(Path(usd).resolve()),
         "usd_blendshapes": str(selector.resolve()), "glb": str(glb.resolve()),
         "fps": fps, "frames": int(len(weights)), "start": start, "end": int(meta["end"]),

@@ -118,6 +118,20 @@ def main(path):
         failures.append(f"glTF: keyframes over {keyed}, expected (0, {exp['frames'] - 1})")
     check_motion("glTF", obj, exp, exp["linear_blend"], [exp["frame_a"], exp["frame_b"]], failures)
 
+    if "arkit_glb" in exp:
+        reset(exp["fps"])
+        before = set(bpy.data.objects.keys())
+        bpy.ops.import_scene.gltf(filepath=exp["arkit_glb"])
+        obj = the_mesh(before)
+        names = [k.name for k in obj.data.shape_keys.key_blocks[1:]] if obj.data.shape_keys else []
+        action = obj.data.shape_keys.animation_data.action if names and obj.data.shape_keys.animation_data else None
+        print(f"ARKit glTF: {len(names)} shape keys ({', '.join(names[:4])}, ...), action "
+              f"{action.name if action else None!r} over frames {action.frame_range[:] if action else None}")
+        if names != exp["arkit_shape_keys"]:
+            failures.append(f"ARKit glTF: shape keys {names[:3]}..., expected {exp['arkit_shape_keys'][:3]}...")
+        if action is None or (round(action.frame_range[0]), round(action.frame_range[1])) != (0, exp["frames"] - 1):
+            failures.append(f"ARKit glTF: keyframes over {action.frame_range[:] if action else None}")
+
     for f in failures:
         print("FAIL:", f)
     print("interop:", "FAILED" if failures else "all checks passed")
