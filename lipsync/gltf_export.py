@@ -29,7 +29,7 @@ Small files for large characters. A morph target stores only the vertices it mov
 With ``quantize`` (the default) the file uses ``KHR_mesh_quantization``: positions and
 displacements are normalised 16-bit integers in a cube of half-side ``s`` about the centre
 ``c`` of the bounds (the node's scale ``s`` and translation ``c`` map them back: a step of
-``s / 32767``, 4 micrometres on a 25 cm head), normals are normalised 8-bit integers, and a
+``s / 32767``, 5 micrometres on the 34 cm tall ICT head), normals are normalised 8-bit integers, and a
 vertex whose displacement rounds to zero is left out of its target. The animation stays
 float32 (weights need not lie in [0, 1]). :func:`read_glb` reads a file back.
 """
@@ -116,7 +116,7 @@ def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path
     faces = _check_faces(faces, n, path)
     names, offsets = _check_shapes(blendshapes, rest, blendshapes_are_offsets, path)
     W = np.asarray(weights, dtype=np.float64)
-    if W.shape != (W.shape[0] if W.ndim == 2 else -1, len(names)) or W.shape[0] == 0:
+    if W.ndim != 2 or W.shape[1] != len(names) or len(W) == 0:
         raise InputError(f"weights must have shape (T, {len(names)}), got {W.shape}", path)
     if not np.isfinite(W).all():
         raise InputError("weights contain NaN or inf", path)
@@ -126,10 +126,10 @@ def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path
         raise InputError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}", path)
     audio = None if audio_path is None else check_audio(audio_path)
     check_writable(path.parent)
-    if audio is not None and audio_name is None:
-        audio_name = path.stem + (audio.suffix if audio.suffix.lower() in PLAYABLE_AUDIO else ".wav")
-    elif audio is None:
+    if audio is None:
         audio_name = None
+    elif audio_name is None:
+        audio_name = path.stem + (audio.suffix if audio.suffix.lower() in PLAYABLE_AUDIO else ".wav")
     elif Path(audio_name).name != audio_name or Path(audio_name).suffix.lower() not in PLAYABLE_AUDIO:
         raise InputError(f"audio_name must be a file name ending in {', '.join(PLAYABLE_AUDIO)}, "
                          f"got {audio_name!r}", path)
