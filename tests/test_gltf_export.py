@@ -281,3 +281,16 @@ def test_error_read_not_glb(tmp_path):
         write_glb_script(tmp_path / "x.glb")
     with pytest.raises(InputError, match="cannot read"):
         read_glb(tmp_path / "none.glb")
+    with pytest.raises(InputError, match="cannot read"):
+        write_glb_script(tmp_path / "none.glb")
+    (tmp_path / "still.glb").write_bytes(_glb_without_targets())
+    with pytest.raises(InputError, match="no mesh with morph targets"):
+        read_glb(tmp_path / "still.glb")
+
+
+def _glb_without_targets():
+    import pygltflib
+
+    gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0"), meshes=[pygltflib.Mesh(primitives=[
+        pygltflib.Primitive(attributes=pygltflib.Attributes(POSITION=0))])])
+    return b"".join(gltf.save_to_bytes())

@@ -275,3 +275,9 @@ def test_error_live_link_face_csv(tmp_path):
     (tmp_path / "b.csv").write_text("time,frame,jawOpen\n0,0,1\n")
     with pytest.raises(InputError, match="not a Live Link Face CSV"):
         read_live_link_face_csv(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text("Timecode,BlendShapeCount,JawOpen\n00:00:00:00.000,61,0.5\n0.033,61,0.5\n")
+    with pytest.raises(InputError, match="line 3 is not a Live Link Face row"):
+        read_live_link_face_csv(tmp_path / "c.csv")
+    (tmp_path / "d.csv").write_text("Timecode,BlendShapeCount,JawOpen\n00:00:00:00.000,61,0.5,0.1\n")
+    with pytest.raises(InputError, match="line 2 has 4 fields, the header 3"):
+        read_live_link_face_csv(tmp_path / "d.csv")

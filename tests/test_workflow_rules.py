@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 
 from pipeline_fixture import job_counts, pipeline_run, run_pipeline  # noqa: F401
 
@@ -457,6 +457,32 @@ def compare_usd(new, old, ctx):
         compare_file(new.parent / meta_a["audio"], old.parent / meta_b["audio"], ctx)
 
 
+def compare_glb(new, old, ctx):
+    from lipsync.gltf_export import read_glb
+
+    a, b = read_glb(new), read_glb(old)
+    rtol, atol = FLOAT32_TOL
+    for key in ("rest", "offsets", "weights", "times"):
+        assert a[key].shape == b[key].shape, f"{new} {key}"
+        assert_allclose(a[key], b[key], rtol=rtol, atol=atol * max(1.0, float(np.abs(b[key]).max())),
+                        err_msg=f"{new} {key}")
+    assert_array_equal(a["faces"], b["faces"])
+    assert a["names"] == b["names"] and a["extensions"] == b["extensions"], new
+    _compare_json_values(a["extras"], b["extras"], f"{new} extras")
+    if b["extras"].get("audio"):  # the audio the file names, next to it
+        compare_file(new.parent / a["extras"]["audio"], old.parent / b["extras"]["audio"], ctx)
+
+
+def compare_script(new, old, ctx):
+    """A .glb's script twin holds that .glb's bytes; the player's bundle is copied unchanged."""
+    if new.name.endswith(".glb.js"):
+        text = new.read_text()
+        assert base64.b64decode(text.split('"')[1]) == new.with_suffix("").read_bytes(), new
+        compare_glb(new.with_suffix(""), old.with_suffix(""), ctx)
+    else:
+        assert new.read_bytes() == old.read_bytes(), new
+
+
 _DATA_URI = re.compile(r"data:image/png;base64,([A-Za-z0-9+/=]+)")
 
 
@@ -475,7 +501,7 @@ COMPARE = {
     ".TextGrid": compare_textgrid, ".wav": compare_wav, ".png": compare_image, ".mp4": compare_video,
     ".usdc": compare_usd, ".usda": compare_usd, ".usd": compare_usd, ".html": compare_html,
     ".sha256": compare_digest_list, ".md": compare_text, ".obj": compare_text, ".yaml": compare_text,
-    ".txt": compare_text,
+    ".txt": compare_text, ".glb": compare_glb, ".js": compare_script,
 }
 
 
@@ -538,7 +564,7 @@ def test_jobs_come_from_snakemakes_records(pipeline_run, jobs):
         for out in job.outputs:
             assert (pipeline_run.work / out).exists(), out
     # the records of one job's outputs are grouped into one job
-    assert job_of_kind(jobs, "report").outputs == ("results/report.html",)
+    assert job_of_kind(jobs, "report").outputs == ("results/report.html", "results/report_files/player.js")
     assert len(job_of_kind(jobs, "keyshapes").outputs) == 3
 
 

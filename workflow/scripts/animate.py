@@ -78,4 +78,5 @@ with logged(snakemake.log[0]) as log:
                  utt, len(weights), fps, lam, points.shape[1], 1e3 * (blended - start) / len(weights),
                  1e3 * (written - blended) / len(weights))
     write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories,
-                                              **({"gltf": out.gltf} if "gltf" in out.keys() else {})})
+                                              **({"gltf": out.gltf, "gltf_script": out.gltf_script}
+                                                 if "gltf" in out.keys() else {})})
