@@ -112,3 +112,23 @@ def test_unsafe_clip_id_in_sheet_is_rejected(grid_dir, tmp_path):
     proc = run_snakemake(tmp_path, "-n", config_file=config, check=False)
     assert proc.returncode != 0
     assert "'../x'" in proc.stdout and "train.tsv" in proc.stdout
+
+
+def test_gltf_outputs_follow_the_config(tmp_path):
+    on = run_snakemake(tmp_path, "-n", "--printshellcmds")
+    assert "results/gltf/performer/novel_01.glb" in on.stdout and "results/report_files/player.js" in on.stdout
+    config = tmp_path / "off.yaml"
+    config.write_text("export:\n  gltf: false\n")
+    off = run_snakemake(tmp_path, "-n", "--printshellcmds", config_file=config)
+    assert "results/gltf/" not in off.stdout and "report_files" not in off.stdout
+
+
+def test_report_without_the_built_player_fails_cleanly(tmp_path):
+    from pipeline_fixture import run_pipeline, snapshot
+
+    src = snapshot(tmp_path / "src")
+    shutil.rmtree(src / "player" / "dist")
+    (tmp_path / "work").mkdir()
+    proc = run_pipeline(src, tmp_path / "work", "-n", check=False)
+    assert proc.returncode != 0
+    assert "the report's 3D player is not built" in proc.stdout and "make env" in proc.stdout
