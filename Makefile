@@ -39,7 +39,7 @@ $(PLAYER): package.json package-lock.json player/player.js
 
 $(INTEROP_VENV)/.installed:
 	bash scripts/setup-system.sh $(BLENDER_DEBIAN_PACKAGES)
-	python3 -m uv venv --python 3.11 $(INTEROP_VENV)
+	python3 -m uv venv --clear --python 3.11 $(INTEROP_VENV)
 	python3 -m uv pip install --python $(INTEROP_VENV)/bin/python "bpy==$(BPY_VERSION)"
 	touch $@
 
