@@ -152,7 +152,7 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--data", type=Path, default=None)
     args = parser.parse_args(argv)
-    results = Path(args.results)
+    results = Path(args.results).resolve()
     out = {"results": str(results.resolve()), "characters": {}}
     for folder in sorted((results / "gltf").glob("*")):
         sizes = _sizes(results, folder.name)
