@@ -56,7 +56,7 @@ bench: env
 # INTEROP_ARGS="--character ict_facekit --utterance bbaf2n" picks the line (default: the first).
 interop: env $(INTEROP_VENV)/.installed
 	$(PY) -m lipsync.interop $(INTEROP_RESULTS) $(INTEROP_ARGS) -o $(INTEROP_RESULTS)/interop/expect.json
-	$(INTEROP_VENV)/bin/python scripts/blender_interop.py $(INTEROP_RESULTS)/interop/expect.json
+	$(INTEROP_VENV)/bin/python scripts/blender_interop.py $(INTEROP_RESULTS)/interop/expect.json $(INTEROP_RESULTS)/interop
 
 clean:
 	rm -rf results .snakemake

@@ -29,7 +29,7 @@ Small files for large characters. A morph target stores only the vertices it mov
 With ``quantize`` (the default) the file uses ``KHR_mesh_quantization``: positions and
 displacements are normalised 16-bit integers in a cube of half-side ``s`` about the centre
 ``c`` of the bounds (the node's scale ``s`` and translation ``c`` map them back: a step of
-``s / 32767``, 5 micrometres on the 34 cm tall ICT head), normals are normalised 8-bit integers, and a
+``s / 32767``, 5 micrometres on the 34 cm tall ICT head), normals normalised 16-bit integers, and a
 vertex whose displacement rounds to zero is left out of its target. The animation stays
 float32 (weights need not lie in [0, 1]). :func:`read_glb` reads a file back.
 """
@@ -50,7 +50,6 @@ _DTYPES = {_FLOAT: np.float32, _BYTE: np.int8, _SHORT: np.int16, _USHORT: np.uin
 _WIDTH = {"SCALAR": 1, "VEC3": 3}
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _I16 = 32767
-_I8 = 127
 
 
 def write_glb(path, rest_points, faces, blendshapes, weights, fps, *, audio_path=None, audio_name=None,
@@ -299,8 +298,9 @@ def _build(rest, faces, names, offsets, weights, fps, quantize, up_axis, animati
         half = max(float(np.abs(rest - centre).max()), float(np.abs(offsets).max(initial=0.0))) or 1.0
         position = blob.accessor(_quantize(rest - centre, half, _I16), "VEC3", normalized=True,
                                  target=_ARRAY_BUFFER, stride=8, bounds=True)
-        normal = blob.accessor(_quantize(normals, 1.0, _I8), "VEC3", normalized=True, target=_ARRAY_BUFFER,
-                               stride=4)
+        # 16-bit normals: 8-bit ones (the extension allows them) mottle the shading of a smooth face
+        normal = blob.accessor(_quantize(normals, 1.0, _I16), "VEC3", normalized=True, target=_ARRAY_BUFFER,
+                               stride=8)
         if up_axis == "Z":  # the node rotates the dequantised mesh: translate by the rotated centre
             centre = np.array([centre[0], centre[2], -centre[1]])
         node.translation, node.scale = [float(c) for c in centre], [half] * 3
@@ -360,10 +360,9 @@ def vertex_normals(V, F):
     return np.divide(N, length, out=np.zeros_like(N), where=length > 0)
 
 
-def _quantize(values, half, top):
-    """Normalised integers: round(values / half * top), clipped to [-top, top]."""
-    q = np.clip(np.rint(np.asarray(values) / half * top), -top, top)
-    return q.astype(np.int16 if top == _I16 else np.int8)
+def _quantize(values, half, top=32767):
+    """Normalised 16-bit integers: round(values / half * top), clipped to [-top, top]."""
+    return np.clip(np.rint(np.asarray(values) / half * top), -top, top).astype(np.int16)
 
 
 def _component(array):

@@ -1,9 +1,10 @@
 """Import one line's USD (both variants) and .glb into Blender and check them (`make interop`).
 
 Runs in the interop venv's Python with `bpy` (Blender 4.2 from PyPI), not in lipsync's:
-    .venv-interop/bin/python scripts/blender_interop.py expect.json
+    .venv-interop/bin/python scripts/blender_interop.py expect.json [PICTURES_DIR]
 where expect.json comes from `python -m lipsync.interop` (lipsync/interop.py says what it holds).
-Prints what Blender made of each file and exits 1 if a check fails.
+Prints what Blender made of each file and exits 1 if a check fails; with PICTURES_DIR, also
+renders the mouth at the two frames (Cycles on the CPU) from the point cache and the .glb.
 """
 
 import json
@@ -80,12 +81,37 @@ def check_motion(what, obj, exp, expected, frames, failures):
         failures.append(f"{what}: the mouth moves {moved_got.mean() * 1e3:.3f} mm, expected {moved_want.mean() * 1e3:.3f}")
 
 
+def render(obj, frames, exp, prefix):
+    """Cycles (CPU) pictures of the mouth at ``frames``: ``<prefix>_<frame>.png``, 256 x 256."""
+    import math
+
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device, scene.cycles.samples = "CPU", 8
+    scene.render.resolution_x = scene.render.resolution_y = 256
+    centre = np.array(exp["point_cache"][0]).mean(axis=0)  # the mouth, in Blender's world frame
+    size = float(np.ptp(np.array(exp["point_cache"][0]), axis=0).max())
+    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    scene.collection.objects.link(camera)
+    camera.location = (centre[0], centre[1] - 12 * size, centre[2] + size / 4)  # in front: -Y
+    camera.rotation_euler = (math.radians(90), 0, 0)
+    scene.camera = camera
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(sun)
+    sun.rotation_euler, sun.data.energy = (math.radians(60), 0, math.radians(20)), 3.0
+    for frame in frames:
+        scene.frame_set(frame)
+        scene.render.filepath = f"{prefix}_{frame}.png"
+        bpy.ops.render.render(write_still=True)
+    print(f"  rendered {', '.join(f'{prefix}_{f}.png' for f in frames)}")
+
+
 def frame_range():
     scene = bpy.context.scene
     return scene.frame_start, scene.frame_end
 
 
-def main(path):
+def main(path, pictures=None):
     exp = json.loads(open(path).read())
     failures = []
     first, last = exp["start"], exp["end"]
@@ -110,6 +136,8 @@ def main(path):
                 failures.append(f"USD point cache: no MeshSequenceCache modifier ({modifiers})")
             check_motion(what, obj, exp, exp["point_cache"], [first + exp["frame_a"], first + exp["frame_b"]],
                          failures)
+            if pictures:
+                render(obj, [first + exp["frame_a"], first + exp["frame_b"]], exp, f"{pictures}/usd_point_cache")
         else:
             if [k.name for k in keys] != exp["shape_keys"]:
                 failures.append(f"USD blendShapes: shape keys {[k.name for k in keys][:3]}..., expected "
@@ -132,6 +160,8 @@ def main(path):
     if keyed is None or (round(keyed[0]), round(keyed[1])) != (0, exp["frames"] - 1):
         failures.append(f"glTF: keyframes over {keyed}, expected (0, {exp['frames'] - 1})")
     check_motion("glTF", obj, exp, exp["linear_blend"], [exp["frame_a"], exp["frame_b"]], failures)
+    if pictures:
+        render(obj, [exp["frame_a"], exp["frame_b"]], exp, f"{pictures}/gltf")
 
     if "arkit_glb" in exp:
         reset(exp["fps"])
@@ -154,6 +184,7 @@ def main(path):
 
 
 if __name__ == "__main__":
-    code = main(sys.argv[sys.argv.index("--") + 1] if "--" in sys.argv else sys.argv[1])
+    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    code = main(*args)
     sys.stdout.flush()
     os._exit(code)  # bpy 4.2 may crash while Python shuts down; the checks are done
