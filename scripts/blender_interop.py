@@ -13,6 +13,7 @@ import sys
 
 import bpy
 import numpy as np
+from mathutils import Vector
 
 TOLERANCE_M = {"point cache": 2e-6, "blendShapes": 2e-5, "glTF": 2e-5}  # float32 USD; sparse/quantised glTF
 
@@ -90,10 +91,12 @@ def render(obj, frames, exp, prefix):
     scene.cycles.device, scene.cycles.samples = "CPU", 8
     scene.render.resolution_x = scene.render.resolution_y = 256
     centre = np.array(exp["point_cache"][0]).mean(axis=0)  # the mouth, in Blender's world frame
-    size = float(np.ptp(np.array(exp["point_cache"][0]), axis=0).max())
+    corners = np.array([obj.matrix_world @ Vector(c) for c in obj.bound_box])
+    width = float(np.ptp(corners[:, 0]))  # the head's, ear to ear
     camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     scene.collection.objects.link(camera)
-    camera.location = (centre[0], centre[1] - 12 * size, centre[2] + size / 4)  # in front: -Y
+    # in front (-Y), far enough for the 50 mm lens to show the face around the mouth
+    camera.location = (centre[0], centre[1] - 1.4 * width, centre[2] + 0.15 * width)
     camera.rotation_euler = (math.radians(90), 0, 0)
     scene.camera = camera
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
