@@ -7,13 +7,6 @@ from snakemake.utils import min_version, validate
 
 min_version("9.0")
 
-# Between-workflow cache of the expensive rules (`cache: True`; the profiles pass --cache).
-# A location the user sets wins; otherwise one per user, shared by every clone.
-os.environ.setdefault(
-    "SNAKEMAKE_OUTPUT_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "lipsync", "snakemake-output")
-)
-os.makedirs(os.environ["SNAKEMAKE_OUTPUT_CACHE"], exist_ok=True)
-
 
 configfile: os.path.join(workflow.basedir, "config.yaml")
 
@@ -21,6 +14,10 @@ configfile: os.path.join(workflow.basedir, "config.yaml")
 validate(config, "workflow/schemas/config.schema.yaml")
 
 
+# Between-workflow cache of the expensive rules (`cache: True`; the profiles pass --cache),
+# checked against checksums; then what a crashed run left behind is cleared.
+include: "workflow/rules/cache.smk"
+include: "workflow/rules/recovery.smk"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/demo.smk"
 include: "workflow/rules/extract_frames.smk"

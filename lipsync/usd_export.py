@@ -57,12 +57,11 @@ as far as the solve is linear. The point cache is the default selection.
 
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from lipsync.atomic import atomic_path
+from lipsync.atomic import atomic_path, temporary_dir
 from lipsync.errors import InputError
 
 ROOT = "Character"
@@ -185,16 +184,19 @@ def write_animated_mesh(
 
     # A .usdz is a zip of a root layer and its dependencies: write both into a scratch
     # folder and let UsdUtils package them (it resolves @./audio@ relative to the layer).
-    with tempfile.TemporaryDirectory(prefix=".usdz-", dir=path.parent) as scratch:
-        layer = Path(scratch) / f"{path.stem}.usdc"
+    scratch = temporary_dir(path)
+    try:
+        layer = scratch / f"{path.stem}.usdc"
         if not stage.GetRootLayer().Export(str(layer)):
             raise InputError("USD could not write the file", path)
         if audio is not None:
-            copy_audio(audio, Path(scratch) / audio_name)
+            copy_audio(audio, scratch / audio_name)
         with atomic_path(path) as tmp:
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer)), str(tmp)):
                 raise InputError("UsdUtils could not package the .usdz", path)
             _readable(tmp)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return path
 
 

@@ -169,7 +169,27 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
                 logs / "evaluate" / f"{CHARACTER}.log"]:
         assert not log.exists() or log.stat().st_size == 0, log
     assert (logs / "fit_weights.log").stat().st_size > 0  # a job that did run logs
-    assert "Moving output file" not in proc.stdout  # nothing new stored
+    assert "Storing the outputs" not in proc.stdout  # nothing new stored
+    # copies, not links into the cache: editing a result cannot change the cache
+    assert not any(p.is_symlink() for p in (work / "results").rglob("*"))
+
+
+def test_a_truncated_cache_entry_is_reported_and_recomputed(pipeline_run, tmp_path):
+    # the case: the entry behind crossmap.npz cut short, results/ deleted, a rerun
+    run = pipeline_run
+    output = f"results/crossmap/{CHARACTER}/crossmap.npz"
+    stored = re.search(rf"Stored output file {re.escape(output)} in cache as (\S+)\.$", run.stdout, flags=re.M)
+    work, cache = tmp_path / "work", tmp_path / "cache"
+    shutil.copytree(run.work, work, symlinks=True, ignore=shutil.ignore_patterns("results"))
+    shutil.copytree(run.cache, cache)
+    entry = cache / Path(stored.group(1)).name
+    entry.chmod(0o644)
+    entry.write_bytes(entry.read_bytes()[:1000])
+    proc = run_pipeline(run.src, work, output, config_file=run.config, cache_dir=cache)
+    assert f"corrupt cache entry {entry} (for {output})" in proc.stdout
+    assert "rule crossmap runs again" in proc.stdout
+    assert (work / output).read_bytes() == (run.results / f"crossmap/{CHARACTER}/crossmap.npz").read_bytes()
+    assert entry.read_bytes() == (work / output).read_bytes()  # repaired for the next run
 
 
 # ------------------------------------------------------------------ code hashes

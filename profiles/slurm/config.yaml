@@ -10,6 +10,8 @@ retries: 1
 scheduler: greedy
 cache: []
 max-checksum-file-size: 1000000000
+# After a crash, rerun the jobs that were killed (their outputs are incomplete).
+rerun-incomplete: true
 printshellcmds: true
 show-failed-logs: true
 default-resources:
