@@ -334,12 +334,27 @@ def _from_file(a, kind):
     return a
 
 
+#: What depends on the machine and the run, not on the frames and settings: left out of the
+#: key-shapes file and the metrics (a cached file holds the same bytes on every run).
+RUN_PARAMS = ("n_jobs",)
+RUN_STATS = ("seconds", "peak_rss_gib")
+
+
+def _result_stats(stats):
+    return {k: v for k, v in stats.items() if k not in RUN_STATS}
+
+
 def save_keyshapes(path, keyshapes):
-    """Write a fitted :class:`KeyShapes` as the key-shapes NPZ (module docstring), atomically."""
+    """Write a fitted :class:`KeyShapes` as the key-shapes NPZ (module docstring), atomically.
+
+    The file holds the settings and AP statistics without :data:`RUN_PARAMS` and
+    :data:`RUN_STATS`, so that equal frames and settings give equal bytes.
+    """
     from lipsync.atomic import save_npz
 
     ks = keyshapes
-    meta = {"params": ks.get_params(), "stats": ks.stats_}
+    params = {k: v for k, v in ks.get_params().items() if k not in RUN_PARAMS}
+    meta = {"params": params, "stats": _result_stats(ks.stats_)}
     arrays = {key: _to_file(getattr(ks, attr), kind) for key, attr, kind in FILE_FIELDS}
     save_npz(path, **arrays, params=np.asarray(json.dumps(meta, default=_jsonable)),
              **ks.featurizer_.to_arrays())
@@ -445,7 +460,7 @@ def build_keyshapes(frames, keyshapes_path, sheet_path=None, metrics_path=None, 
     sheet_path, metrics_path : str or os.PathLike, optional
         Contact sheet PNG (:func:`lipsync.contact_sheet.contact_sheet`) and metrics JSON
         (:func:`keyshape_metrics` plus the AP statistics: stages,
-        iterations, ``seconds``, ``peak_rss_gib``).
+        iterations; the run's ``seconds`` and ``peak_rss_gib`` stay in ``stats_``).
     **config
         :class:`KeyShapes` parameters.
 
@@ -463,7 +478,7 @@ def build_keyshapes(frames, keyshapes_path, sheet_path=None, metrics_path=None, 
     if metrics_path is not None:
         metrics = keyshape_metrics(ks, random_state=ks.random_state)
         metrics.update(features=ks.features, preference=ks.preference_,
-                       neutral_index=ks.neutral_index_, ap=dict(metrics["ap"], **ks.stats_))
+                       neutral_index=ks.neutral_index_, ap=dict(metrics["ap"], **_result_stats(ks.stats_)))
     save_keyshapes(keyshapes_path, ks)
     if sheet is not None:
         from lipsync.contact_sheet import write_png

@@ -80,7 +80,10 @@ def test_save_load_roundtrip(tmp_path):
         if isinstance(ours, np.ndarray):
             assert theirs.dtype.kind == ours.dtype.kind and theirs.shape == ours.shape, name
         assert_array_equal(theirs, ours, err_msg=name)
-    assert json.loads(json.dumps(ks.stats_)) == back.stats_
+    # all but the run's time and memory (logged, not saved: the bytes depend on the data only)
+    from lipsync.keyshapes import RUN_STATS
+
+    assert {k: v for k, v in json.loads(json.dumps(ks.stats_)).items() if k not in RUN_STATS} == back.stats_
     fa, fb = ks.featurizer_.to_arrays(), back.featurizer_.to_arrays()
     assert fa.keys() == fb.keys()
     for k in fa:
@@ -171,6 +174,22 @@ def test_rule_entry_points(tmp_path):
     back, W = load_weights(out / "clip1.tsv")
     assert W.shape == (len(records["clip1"]["valid"]), 5) and (W >= 0).all()
     assert_allclose(back["residual"], table["residual"], rtol=1e-8)
+
+
+def test_outputs_are_the_same_bytes_on_every_run_and_thread_count(tmp_path):
+    # cached outputs: one cache key must hold one content (the file once kept the fit's wall
+    # time, memory and thread count, so every run and every clone wrote other bytes)
+    from lipsync.keyshapes import build_keyshapes
+
+    records, _ = synthetic_records(seed=16)
+    runs = []
+    for n_jobs in (1, 2):
+        out = tmp_path / f"jobs{n_jobs}"
+        ks = build_keyshapes(records, out / "keyshapes.npz", out / "sheet.png", out / "metrics.json",
+                             n_jobs=n_jobs, **SYNTH)
+        assert {"seconds", "peak_rss_gib"} <= set(ks.stats_)  # still measured, for the log
+        runs.append([(out / name).read_bytes() for name in ("keyshapes.npz", "sheet.png", "metrics.json")])
+    assert runs[0] == runs[1]
 
 
 def test_build_keyshapes_writes_nothing_on_error(tmp_path):

@@ -22,6 +22,8 @@ if __name__ == "__main__":
         elapsed = time.perf_counter() - start
         save_crossmap(snakemake.output.weights, snakemake.params.clips, times, results)
         metrics = crossmap_summary(results, mouth_width(sculpts))
-        metrics.update(wall_s=elapsed, frames_per_s=metrics["frames"] / elapsed, clips=len(results),
-                       processes=snakemake.threads)
+        metrics.update(clips=len(results))
+        # the outputs are cached: timings would make their bytes differ on every run
+        log.info("%d frames in %.1f s (%.0f frames/s, %d processes)", metrics["frames"], elapsed,
+                 metrics["frames"] / elapsed, snakemake.threads)
         write_text(snakemake.output.metrics, json.dumps(metrics, indent=2) + "\n")
