@@ -137,15 +137,12 @@ def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
             return [_crossmap_in_worker(W, tol, max_iter) for W in clip_weights]
         finally:
             _WORKER.clear()
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from lipsync.workers import process_map
 
-    # spawn, not fork: the parent may hold numba/OpenMP threads, which do not survive a fork
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=int(n_jobs), mp_context=context, initializer=_init_worker,
-                             initargs=(str(sculpts_path),)) as pool:
-        futures = [pool.submit(_crossmap_in_worker, np.asarray(W, dtype=float), tol, max_iter) for W in clip_weights]
-        return [f.result() for f in futures]
+    # a worker that raises or dies fails the whole mapping at once (lipsync.workers)
+    return process_map(_crossmap_in_worker, [(np.asarray(W, dtype=float), tol, max_iter) for W in clip_weights],
+                       n_jobs, initializer=_init_worker, initargs=(str(sculpts_path),),
+                       describe=lambda i: f"cross-mapping clip {i + 1} of {len(clip_weights)}")
 
 
 def crossmap_table(times, result):

@@ -25,15 +25,37 @@ def main(argv=None):
         return 0
     name, rest = argv[0], argv[1:]
     if name == "all":
-        names = [n for n in BENCHMARKS if importlib.util.find_spec(f"lipsync.bench.{n}")]
+        plan = [(n, rest) for n in BENCHMARKS if importlib.util.find_spec(f"lipsync.bench.{n}")]
+        plan = _with_inputs(plan)
     elif importlib.util.find_spec(f"lipsync.bench.{name}") is None:
         print(f"unknown benchmark {name!r}; known: {', '.join(BENCHMARKS)}", file=sys.stderr)
         return 2
     else:
-        names = [name]
-    for n in names:
-        run(n, rest)
+        plan = [(name, rest)]
+    for n, args in plan:
+        run(n, args)
     return 0
+
+
+def _with_inputs(plan):
+    """The plan of ``all``, made runnable on a fresh clone: stop at once if the shared data
+    is missing; if the frame files the keyshapes benchmark reads are missing, the frontend
+    benchmark (which tracks clips anyway) runs on every GRID clip and writes them first."""
+    from pathlib import Path
+
+    from lipsync.bench import data_dir
+    from lipsync.bench.keyshapes import FRONTEND_FRAMES_ARGS, MAKE_FRAMES
+
+    missing = [str(d) for d in (data_dir("grid_s1") / "video", data_dir("ict_facekit")) if not d.is_dir()]
+    if missing:
+        raise SystemExit(f"the benchmarks read the shared data, not found: {', '.join(missing)} "
+                         "(set LIPSYNC_DATA to the folder holding grid_s1 and ict_facekit)")
+    frames = Path("results/frames")
+    if not any(frames.glob("*.npz")):
+        print(f"{frames} holds no frame files: running `{MAKE_FRAMES}` first (the keyshapes and quality "
+              "benchmarks read them)", file=sys.stderr)
+        plan = [("frontend", list(FRONTEND_FRAMES_ARGS))] + [(n, args) for n, args in plan if n != "frontend"]
+    return plan
 
 
 if __name__ == "__main__":

@@ -10,12 +10,12 @@ Options: ``--data DIR`` (default: the shared GRID s1 folder or ``$LIPSYNC_DATA/g
 
 import argparse
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from lipsync.bench import data_dir
+from lipsync.workers import process_map
 
 
 def _clip(args):
@@ -52,8 +52,7 @@ def main(argv=()):
         raise SystemExit(f"no .align files under {args.data / 'align'}")
     wall = time.perf_counter()
     if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            results = list(pool.map(_clip, tasks, chunksize=4))
+        results = process_map(_clip, [(t,) for t in tasks], args.jobs, describe=lambda i: f"aligning {tasks[i][0]}")
     else:
         results = [_clip(t) for t in tasks]
     wall = time.perf_counter() - wall

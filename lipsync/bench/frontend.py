@@ -25,12 +25,12 @@ The full run of the project: ``python -m lipsync.bench frontend --clips 0 --out 
 import argparse
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from lipsync.bench import data_dir
+from lipsync.workers import WorkerPool
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -111,12 +111,14 @@ def main(argv=None):
     for var in _THREAD_VARS:  # inherited by the workers
         os.environ[var] = "1"
 
-    with ProcessPoolExecutor(args.workers, initializer=_init_worker) as pool:
+    # a worker that raises or dies stops the benchmark with its message (lipsync.workers)
+    with WorkerPool(args.workers, initializer=_init_worker) as pool:
         t0 = time.perf_counter()
-        list(pool.map(_warm, range(args.workers)))
+        pool.map(_warm, [(k,) for k in range(args.workers)])
         startup = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rows = list(pool.map(_clip, [(str(v), args.out, args.max_invalid_share) for v in videos]))
+        rows = pool.map(_clip, [((str(v), args.out, args.max_invalid_share),) for v in videos],
+                        describe=lambda i: f"tracking {videos[i]}")
         wall = time.perf_counter() - t0
 
     ok = [r for r in rows if not r[5]]

@@ -26,7 +26,6 @@ Options: ``--frames DIR`` (default ``results/frames``), ``--sizes 15000 36000``,
 
 import argparse
 import json
-import multiprocessing as mp
 import resource
 import time
 from pathlib import Path
@@ -34,10 +33,16 @@ from pathlib import Path
 import numpy as np
 
 
+#: The frontend benchmark's arguments that make it write the frame files this benchmark
+#: reads (all GRID s1 clips), and the whole command.
+FRONTEND_FRAMES_ARGS = ("--clips", "0", "--out", "results/frames")
+MAKE_FRAMES = "python -m lipsync.bench frontend " + " ".join(FRONTEND_FRAMES_ARGS)
+
+
 def _grid_files(frames_dir):
     files = sorted(Path(frames_dir).glob("*.npz"))
     if not files:
-        raise SystemExit(f"no frame NPZ files in {frames_dir} (run the extract_frames rule)")
+        raise SystemExit(f"no frame NPZ files in {frames_dir}: {MAKE_FRAMES} makes them from the GRID clips")
     return files
 
 
@@ -63,7 +68,7 @@ def _scaled(X, groups, n, rng):
     return Xn, g
 
 
-def _run_scale(queue, frames_dir, n, config):
+def _run_scale(frames_dir, n, config):
     from lipsync.affinity import median_similarity, select_exemplars
     from lipsync.nnls import nnls_weights
 
@@ -80,21 +85,19 @@ def _run_scale(queue, frames_dir, n, config):
     t1, c1 = time.perf_counter(), time.process_time()
     W, res = nnls_weights(X, X[ex])
     nnls_s, nnls_cpu = time.perf_counter() - t1, time.process_time() - c1
-    queue.put({"n_frames": n, "K": len(ex), "wall_s": wall, "cpu_s": cpu,
-               "peak_rss_gib": rss / 2**20, "rss_before_ap_gib": rss0 / 2**20,
-               "nnls_us_per_frame": 1e6 * nnls_s / n, "nnls_cpu_us_per_frame": 1e6 * nnls_cpu / n,
-               "stats": stats})
+    return {"n_frames": n, "K": len(ex), "wall_s": wall, "cpu_s": cpu,
+            "peak_rss_gib": rss / 2**20, "rss_before_ap_gib": rss0 / 2**20,
+            "nnls_us_per_frame": 1e6 * nnls_s / n, "nnls_cpu_us_per_frame": 1e6 * nnls_cpu / n,
+            "stats": stats}
 
 
 def scale_section(frames_dir, sizes, config):
-    ctx = mp.get_context("spawn")
+    from lipsync.workers import run_in_process
+
     out = []
     for n in sizes:
-        q = ctx.Queue()
-        p = ctx.Process(target=_run_scale, args=(q, frames_dir, n, dict(config)))
-        p.start()
-        out.append(q.get())
-        p.join()
+        # a fresh process per size, for its own peak RSS; one that fails or dies fails the benchmark
+        out.append(run_in_process(_run_scale, frames_dir, n, dict(config), what=f"AP on {n} frames"))
         print(json.dumps(out[-1], default=float), flush=True)
     return out
 
@@ -211,6 +214,7 @@ def main(argv):
     ap_config = {k: defaults[k] for k in ("preference_factor", "damping", "max_iter",
                                           "max_exact", "chunk_size", "dedup_threshold",
                                           "oversegment")}
+    _grid_files(args.frames)  # before any work: a clear message if they are missing
     result = {"defaults": defaults, "load_note": "2 shared cores, measured under load from "
               "other jobs: wall times are upper bounds, CPU times are closer to idle cost"}
     if "scale" in args.sections:

@@ -37,17 +37,17 @@ same bytes (fixed encoder settings, one encoder thread, no time stamps in the MP
 the NPZ zip entries), which ``MANIFEST.sha256`` makes easy to check.
 """
 
+import contextlib
 import hashlib
 import os
 import shutil
-import tempfile
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from lipsync.alignment import Alignment, write_textgrid
-from lipsync.atomic import save_npz
+from lipsync.atomic import save_npz, temporary_dir
 from lipsync.demo import articulation, sentences
 from lipsync.errors import InputError
 
@@ -387,24 +387,22 @@ def generate_corpus(
     out.parent.mkdir(parents=True, exist_ok=True)
     settings = {"fps": int(fps), "size": int(size), "head_motion": float(head_motion), "seed": int(seed), "voice": voice}
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    tmp = temporary_dir(out)
     try:
         for sub in ("video", "transcripts", "alignments", "truth"):
             (tmp / sub).mkdir()
         tasks = [(str(tmp), index, text, settings) for index, text in enumerate(train)]
         if jobs <= 1 or len(tasks) == 1:
-            done = map(_write_clip, tasks)
+            done = (_write_clip(task) for task in tasks)
         else:
-            import concurrent.futures
-            import multiprocessing
+            from lipsync.workers import process_imap
 
-            # spawn, not fork: mediapipe and espeak-ng keep threads and global state.
-            pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")
-            )
-            done = pool.map(_write_clip, tasks)
+            # spawned processes (mediapipe and espeak-ng keep threads and global state); one
+            # that raises or dies fails the corpus at once (lipsync.workers)
+            done = process_imap(_write_clip, [(task,) for task in tasks], jobs,
+                                describe=lambda i: f"making demo clip {i + 1} of {len(tasks)}")
         rows, ids, n_total = [], [], 0
-        try:
+        with contextlib.closing(done):  # stops the workers if anything fails
             for cid, n_frames in done:
                 text = (tmp / "transcripts" / f"{cid}.txt").read_text(encoding="utf-8").strip()
                 rows.append(f"{cid}\tvideo/{cid}.mp4\t{text}\talignments/{cid}.TextGrid\n")
@@ -412,9 +410,6 @@ def generate_corpus(
                 n_total += n_frames
                 if progress is not None:
                     progress(cid, n_frames)
-        finally:
-            if jobs > 1 and len(tasks) > 1:
-                pool.shutdown(cancel_futures=True)
         (tmp / "train.tsv").write_text("clip\tvideo\ttranscript\talignment\n" + "".join(rows), encoding="utf-8")
         utter = "".join(f"novel_{k + 1:02d}\t{text}\n" for k, text in enumerate(novel))
         (tmp / "utterances.tsv").write_text("id\ttext\n" + utter, encoding="utf-8")
