@@ -44,6 +44,8 @@ from lipsync.errors import InputError
 #: Sampling rate of the pocketsphinx en-us model (Hz) and its frame rate (frames/s).
 MODEL_SR = 16000
 FRAME_RATE = 100
+#: Audio whose samples all stay below this (-60 dBFS) holds no speech to align.
+SILENT_PEAK = 1e-3
 
 #: Units of GRID ``.align`` times per second.
 GRID_TIME_UNITS = 25000
@@ -211,12 +213,29 @@ def frame_labels(alignment, times):
 # pocketsphinx forced alignment
 
 
-@functools.lru_cache(maxsize=1)
-def _decoder():
+#: Pruning beams that keep every path of the one word sequence of a forced alignment.
+_WIDE_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200, lpbeam=1e-200, lponlybeam=1e-200)
+#: Audio with less than this share of its energy above :data:`NARROWBAND_HZ` is narrowband
+#: (recorded at 8-12 kHz, or telephone audio).
+NARROWBAND_SHARE = 1e-5
+NARROWBAND_HZ = 6000
+
+
+@functools.lru_cache(maxsize=2)
+def _decoder(narrowband=False):
     """A quiet pocketsphinx decoder with the bundled en-us model and CMU dictionary.
 
-    Loading the model and dictionary is repeated work, so one decoder is kept per process
-    (decoders are not thread-safe: align from one thread per process).
+    Loading the model and dictionary is repeated work, so one decoder of each kind is kept
+    per process (decoders are not thread-safe: align from one thread per process).
+
+    The 16 kHz model fits narrowband speech (recorded at 8-12 kHz, telephone audio:
+    nothing above 4-6 kHz) badly, and the default pruning beams then drop every path of
+    many such utterances ("could not align", though the transcript matches). For
+    narrowband audio the decoder keeps all paths of the one word sequence
+    (``narrowband=True``), with which they align, their word boundaries as close to the
+    truth as those of wideband speech. Wideband audio keeps the default beams: their
+    pruning also rejects most transcripts that do not match the speech, which a search
+    without pruning aligns anyway.
     """
     import pocketsphinx
 
@@ -233,7 +252,22 @@ def _decoder():
         cmn="batch",  # offline: normalise with the mean of the whole utterance
         loglevel="FATAL",
         logfn=os.devnull,
+        **(_WIDE_BEAMS if narrowband else {}),
     )
+
+
+def is_narrowband(samples, sr=MODEL_SR):
+    """Whether mono ``samples`` at ``sr`` Hz hold next to nothing above 6 kHz.
+
+    True for audio recorded at 8-12 kHz and resampled, and for wideband files of
+    telephone-band sound (:data:`NARROWBAND_SHARE` of the energy or less above
+    :data:`NARROWBAND_HZ`).
+    """
+    x = np.asarray(samples, dtype=float)
+    power = np.abs(np.fft.rfft(x - x.mean())) ** 2
+    freqs = np.fft.rfftfreq(len(x), 1.0 / sr)
+    total = power.sum()
+    return bool(total > 0 and power[freqs > NARROWBAND_HZ].sum() < NARROWBAND_SHARE * total)
 
 
 def tokenize(transcript):
@@ -248,7 +282,7 @@ def tokenize(transcript):
 
 
 def _as_model_audio(audio, sr, source):
-    """(int16 PCM bytes at 16 kHz, duration s, source) from samples or an audio path."""
+    """(int16 PCM bytes at 16 kHz, duration s, source, narrowband) from samples or an audio path."""
     from lipsync.audio import load_audio, resample
 
     if isinstance(audio, (str, os.PathLike)):
@@ -265,8 +299,12 @@ def _as_model_audio(audio, sr, source):
     if samples.shape[0] < MODEL_SR // 10:
         seconds = samples.shape[0] / MODEL_SR
         raise InputError(f"audio is too short to align ({seconds:.3f} s)", source)
+    peak = float(np.max(np.abs(samples)))
+    if peak < SILENT_PEAK:
+        level = "digital silence" if peak == 0 else f"peak level {20 * np.log10(peak):.0f} dBFS"
+        raise InputError(f"the audio is silent ({level}): there is no speech to align", source)
     pcm = (np.clip(samples, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()
-    return pcm, samples.shape[0] / MODEL_SR, source
+    return pcm, samples.shape[0] / MODEL_SR, source, is_narrowband(samples)
 
 
 def _check_words(decoder, words, source):
@@ -282,48 +320,47 @@ def _check_words(decoder, words, source):
         )
 
 
-def _decode(decoder, pcm, words, source):
+def _decode(decoder, pcm, words, source, narrowband):
     decoder.start_utt()
     decoder.process_raw(pcm, no_search=False, full_utt=True)
     try:
         decoder.end_utt()
     except RuntimeError:  # the phone pass found no path through the audio
-        _unaligned(words, source)
+        _unaligned(words, source, narrowband)
 
 
-def _unaligned(words, source):
+def _unaligned(words, source, narrowband):
     # Not knowing what state a failed search leaves behind, the next alignment gets a
     # fresh decoder.
     _decoder.cache_clear()
     text = " ".join(words)
     text = text if len(text) <= 80 else text[:77] + "..."
-    raise InputError(
-        f"could not align the transcript {text!r} to the audio "
-        "(does the transcript match the speech?)",
-        source,
-    )
+    audio = ("this narrowband audio (nothing above 6 kHz: recorded at 8-12 kHz or telephone band; "
+             "searched without pruning)" if narrowband else "the audio")
+    raise InputError(f"could not align the transcript {text!r} to {audio} (does the transcript match the speech?)",
+                     source)
 
 
-def _force_align(pcm, words, source):
+def _force_align(pcm, words, source, narrowband=False):
     """Run both pocketsphinx passes; [(word, [(start_frame, n_frames, phone), ...]), ...]."""
-    decoder = _decoder()
+    decoder = _decoder(narrowband)
     _check_words(decoder, words, source)
     # Feature extraction keeps state between utterances, which moves boundaries of the
     # next clip by a frame or two; resetting it makes every alignment independent of
     # what was aligned before (equal to a fresh decoder's, for reproducible outputs).
     decoder.reinit_feat()
     decoder.set_align_text(" ".join(words))
-    _decode(decoder, pcm, words, source)
+    _decode(decoder, pcm, words, source, narrowband)
     if decoder.hyp() is None:
-        _unaligned(words, source)
+        _unaligned(words, source, narrowband)
     try:
         decoder.set_alignment()
     except RuntimeError:
-        _unaligned(words, source)
-    _decode(decoder, pcm, words, source)
+        _unaligned(words, source, narrowband)
+    _decode(decoder, pcm, words, source, narrowband)
     alignment = decoder.get_alignment()
     if alignment is None:
-        _unaligned(words, source)
+        _unaligned(words, source, narrowband)
     out = []
     for word in alignment:
         # alternate pronunciations are named word(2), word(3)...
@@ -378,8 +415,8 @@ def align_transcript(audio, transcript, *, sr=MODEL_SR, source=None):
     words = tokenize(transcript)
     if not words:
         raise InputError("the transcript is empty (no words to align)", source)
-    pcm, dur, source = _as_model_audio(audio, sr, source)
-    aligned = _force_align(pcm, words, source)
+    pcm, dur, source, narrowband = _as_model_audio(audio, sr, source)
+    aligned = _force_align(pcm, words, source, narrowband)
     word_iv, phone_iv = _intervals_from_frames(aligned, dur, source)
     return Alignment(word_iv, phone_iv, dur, source=None if source is None else str(source))
 
@@ -471,11 +508,11 @@ def align_grid(align_path, audio, *, sr=MODEL_SR, source=None):
     words = [w for _, _, w in ref]
     if not words:
         raise InputError("the .align file has no words (only silence)", source)
-    pcm, dur, _ = _as_model_audio(audio, sr, source)
+    pcm, dur, _, narrowband = _as_model_audio(audio, sr, source)
     late = [w for s, _, w in ref if s >= dur]
     if late:
         raise InputError(f"words start after the end of the audio ({dur:.3f} s): {late}", source)
-    aligned = [(name, segs) for name, segs in _force_align(pcm, words, source)
+    aligned = [(name, segs) for name, segs in _force_align(pcm, words, source, narrowband)
                if not is_silence_word(name) and segs]  # fmt: skip
     if [name for name, _ in aligned] != words:
         got = [name for name, _ in aligned]

@@ -239,3 +239,58 @@ def test_write_alignment_files_round_trip(audio_files, tmp_path):
     # frame 25 is at 1.00 s: silence before "bin" (0.95 s); frame 24 at 0.96 s is "b"
     assert rows[1 + 23].split("\t") == ["23", "0.9200", "sil"]
     assert rows[1 + 24].split("\t") == ["24", "0.9600", "b"]
+
+
+# ------------------------------------------------------------------ any common audio format
+
+
+@pytest.fixture(scope="module")
+def spoken_lines():
+    """Four espeak-ng lines (speech unlike the recordings the model was trained on) and their
+    transcripts; at 8 kHz, before narrowband audio was searched without pruning, most of
+    them found no alignment."""
+    from lipsync.demo.sentences import NOVEL
+    from lipsync.tts import speak
+
+    return [(speak(text), text) for text in NOVEL[:4]]
+
+
+@pytest.mark.parametrize("rate", [8000, 11025, 16000, 22050, 44100, 48000])
+@pytest.mark.parametrize(("subtype", "channels"), [("PCM_16", 1), ("PCM_24", 2), ("FLOAT", 1)])
+def test_speech_at_any_common_rate_and_format_aligns(spoken_lines, tmp_path, rate, subtype, channels):
+    from lipsync.audio import resample
+
+    for k, (speech, text) in enumerate(spoken_lines):
+        if rate not in (8000, 44100) and k:  # every line at 8 and 44.1 kHz, the first at the others
+            continue
+        x = resample(speech.samples, speech.sample_rate, rate)
+        path = tmp_path / f"line{k}_{rate}_{subtype}.wav"
+        sf.write(path, x if channels == 1 else np.stack([x, 0.5 * x], axis=1), rate, subtype=subtype)
+        alignment = prepare_utterance(Utterance(f"l{k}", "transcript", audio=path, transcript=text), tmp_path / "o.wav")
+        truth = np.array([s for s, _, _ in speech.words])
+        starts = np.array([s for s, _, _ in alignment.words])
+        assert len(starts) == len(truth), (rate, subtype, k)
+        # within a few frames of espeak-ng's own word times
+        assert np.median(np.abs(starts - truth)) < 0.06, (rate, subtype, k)
+
+
+def test_narrowband_audio_is_told_apart(spoken_lines, grid_speech):
+    from lipsync.alignment import is_narrowband
+    from lipsync.audio import resample
+
+    speech, _ = spoken_lines[0]
+    at_16k = resample(speech.samples, speech.sample_rate, 16000)
+    assert is_narrowband(resample(resample(at_16k, 16000, 8000), 8000, 16000))
+    assert is_narrowband(resample(resample(at_16k, 16000, 11025), 11025, 16000))
+    assert not is_narrowband(at_16k)
+    assert not is_narrowband(resample(grid_speech[0], 44100, 16000))
+
+
+def test_silent_audio_is_named_as_the_cause(tmp_path):
+    path = tmp_path / "silence.wav"
+    sf.write(path, np.zeros(16000), 16000)
+    with pytest.raises(InputError, match="'quiet': .*silence.wav: the audio is silent \\(digital silence\\)"):
+        prepare_utterance(Utterance("quiet", "transcript", audio=path, transcript="hello there"), tmp_path / "o.wav")
+    sf.write(path, 1e-4 * np.random.default_rng(0).standard_normal(16000), 16000)
+    with pytest.raises(InputError, match="the audio is silent \\(peak level -[0-9]+ dBFS\\)"):
+        prepare_utterance(Utterance("quiet", "transcript", audio=path, transcript="hello there"), tmp_path / "o.wav")
