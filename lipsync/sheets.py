@@ -27,7 +27,10 @@ and per row exactly one way to give the speech:
 ``audio`` + ``textgrid``
     phone timings from a TextGrid (e.g. Montreal Forced Aligner output);
 ``text``
-    speech made by espeak-ng, its phone timings and audio kept.
+    speech made by espeak-ng, its phone timings and audio kept. An optional ``voice``
+    column names the espeak-ng voice of the line (default: the run's, ``utterances.voice``);
+    a text the voice would spell out as character names, or with no word, is refused
+    (:func:`lipsync.voices.check_speakable`).
 
 Optional column ``video``: the real video of the utterance (the speaker saying it, starting
 with the audio), shown beside the character in the preview. An utterance without one whose id
@@ -76,6 +79,7 @@ class Utterance:
     textgrid: Path | None = None
     text: str | None = None
     video: Path | None = None
+    voice: str | None = None  # espeak-ng voice of a ``text`` utterance
 
 
 def _read_rows(path):
@@ -173,7 +177,7 @@ def read_training_sheet(path, check_files=True):
     return clips
 
 
-def read_utterance_sheet(path, check_files=True):
+def read_utterance_sheet(path, check_files=True, voice="en-us"):
     """Read and validate an utterance sheet.
 
     Parameters
@@ -182,17 +186,23 @@ def read_utterance_sheet(path, check_files=True):
         The TSV file.
     check_files : bool
         Also require every referenced file to exist.
+    voice : str
+        espeak-ng voice of the ``text`` rows whose ``voice`` column is empty.
 
     Returns
     -------
     list of Utterance
+        ``voice`` set on the ``text`` rows, None on the others.
 
     Raises
     ------
     InputError
         Unsafe or duplicate ids, a row that gives no way (or two ways) to get
-        the speech, an empty transcript or text, or a missing file.
+        the speech, an empty transcript or text, a voice on a row without text, a text
+        its voice cannot say (:func:`lipsync.voices.check_speakable`), or a missing file.
     """
+    from lipsync.voices import check_speakable
+
     path, fields, rows = _read_rows(path)
     if "id" not in fields:
         raise InputError(f"missing column 'id' (columns: {', '.join(fields)})", path)
@@ -218,6 +228,14 @@ def read_utterance_sheet(path, check_files=True):
         kind = kinds[0]
         if kind == "transcript" and not transcript:
             raise InputError(f"line {line}: utterance {uid!r} has audio but an empty transcript", path)
+        if row.get("voice") and kind != "text":
+            raise InputError(f"line {line}: utterance {uid!r} has a voice but no text (voices speak text)", path)
+        line_voice = (row.get("voice") or voice) if kind == "text" else None
+        if kind == "text":
+            try:
+                check_speakable(text, line_voice)
+            except InputError as exc:
+                raise InputError(f"line {line}: utterance {uid!r}: {exc}", path) from None
         utterances.append(
             Utterance(
                 id=uid,
@@ -227,6 +245,7 @@ def read_utterance_sheet(path, check_files=True):
                 textgrid=None if not textgrid else _resolve(path, textgrid, line, "textgrid", check_files),
                 text=text if kind == "text" else None,
                 video=None if not row.get("video") else _resolve(path, row["video"], line, "video", check_files),
+                voice=line_voice,
             )
         )
     _check_unique([(i + 2, u.id) for i, u in enumerate(utterances)], path, "id")

@@ -62,6 +62,14 @@ ESPEAK_TO_ARPABET = {
     "I": ("ih",), "I2": ("ih",), "I#": ("ih",), "i": ("iy",), "i:": ("iy",), "i::": ("iy",),
     "i@": ("iy", "ah"), "i@3": ("ih", "r"), "aI": ("ay",), "aI@": ("ay", "er"), "aI3": ("ay", "er"),
     "aU": ("aw",), "aU@": ("aw", "er"),
+    # other voices (de, fr, es, it, pt, nl): the English phone with the nearest mouth shape
+    # (opening, lip rounding; front rounded vowels as rounded ones)
+    "e": ("ey",), "e:": ("ey",), "e-": ("ey",), "E:": ("eh",), "E~": ("eh",), "o:": ("ow",),
+    "u": ("uw",), "y": ("uw",), "y:": ("uw",), "Y": ("uh",), "Y:": ("uw",), "W": ("uh",), "W~": ("uh",),
+    "Wy": ("oy",), "OY": ("oy",), "A": ("aa",), "a:": ("aa",), "a-": ("ae",), "&": ("ah",), "&~": ("ah",),
+    "&U~": ("aw",), "C": ("hh",), "X": ("hh",), "Q": ("g",), "B": ("b",), "R": ("r",), "R2": ("r",),
+    "*": ("r",), "**": ("r",), "z2": ("z",), "ss": ("s",), "v#": ("v",), "ts": ("t", "s"), "pF": ("p", "f"),
+    "n^": ("n", "y"), "l^": ("l", "y"), "J^": ("y",),
 }  # fmt: skip
 
 STOPS = frozenset({"p", "b", "t", "d", "k", "g", "ch", "jh"})
@@ -231,6 +239,8 @@ def espeak_to_arpabet(mnemonic):
     name = mnemonic.lstrip("',%=")
     if name.startswith("_") or name == "":
         return ("sil",)
+    if name.startswith("(") and name.endswith(")"):
+        return ()  # a language switch, "(en)": no phone of its own
     return ESPEAK_TO_ARPABET[name]
 
 
@@ -248,8 +258,9 @@ def speak(text, voice="en-us", rate=175, source=None):
     text : str
         Plain text (UTF-8).
     voice : str
-        espeak-ng voice name; the mnemonic table is made for ``en-us`` (other English
-        voices mostly share its mnemonics).
+        espeak-ng voice name (:func:`lipsync.voices.available_voices`); the mnemonic table
+        is made for ``en-us`` and covers the other English voices and those of de, fr,
+        es, it, pt and nl.
     rate : int
         Speaking rate in words per minute (espeak-ng accepts 80–450).
     source : str, optional
@@ -263,16 +274,20 @@ def speak(text, voice="en-us", rate=175, source=None):
     Raises
     ------
     InputError
-        Empty text, a rate outside 80–450, an unknown voice, or a phoneme espeak emitted
-        that the mnemonic table does not cover (its message names the word).
+        Empty text, text with no word or with characters the voice would spell out by
+        name (:func:`lipsync.voices.check_speakable`), a rate outside 80–450, an unknown
+        voice, or a phoneme espeak emitted that the mnemonic table does not cover (its
+        message names the word).
     """
+    from lipsync.voices import check_speakable
+
     if not isinstance(text, str) or not text.strip():
         raise InputError("text to speak is empty", source)
     if not 80 <= int(rate) <= 450:
         raise InputError(f"speaking rate must be 80-450 words per minute, got {rate}", source)
-    engine = _engine()
     try:
-        audio, events, sample_rate = engine.synth(text, voice, rate)
+        check_speakable(text, voice)
+        audio, events, sample_rate = _engine().synth(text, voice, rate)
     except InputError as exc:
         raise InputError(str(exc), source) from None
     phones, words = _timings(audio, events, sample_rate, text, source,

@@ -110,7 +110,8 @@ def prepare_utterance(utterance, audio_out, *, fps=DEFAULT_FPS, tolerance=None, 
     tolerance : float, optional
         Seconds the audio may be shorter than a TextGrid; default one frame, 1 / ``fps``.
     voice, rate
-        espeak-ng voice and speaking rate (words/min) for ``text`` utterances.
+        espeak-ng voice (used where the utterance names none) and speaking rate
+        (words/min) for ``text`` utterances.
 
     Returns
     -------
@@ -130,7 +131,7 @@ def prepare_utterance(utterance, audio_out, *, fps=DEFAULT_FPS, tolerance=None, 
         elif utterance.kind == "textgrid":
             alignment, samples, sr = _from_textgrid(utterance, where, tolerance)
         elif utterance.kind == "text":
-            alignment, samples, sr = _from_text(utterance, where, voice, rate)
+            alignment, samples, sr = _from_text(utterance, where, utterance.voice or voice, rate)
         else:
             raise InputError(f"unknown kind {utterance.kind!r}, expected one of {', '.join(KINDS)}", where)
     except InputError as exc:

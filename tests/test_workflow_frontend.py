@@ -48,6 +48,19 @@ def test_unknown_config_key_is_rejected(tmp_path):
     assert "trackng" in proc.stdout
 
 
+def test_text_lines_the_run_voice_cannot_say_stop_the_run_naming_the_line(tmp_path):
+    sheet = tmp_path / "lines.tsv"
+    sheet.write_text("id\ttext\nhello\tHello there\nprivet\tПривет, как дела?\n", encoding="utf-8")
+    config = tmp_path / "config.yaml"
+    config.write_text(f"utterances: {{sheet: '{sheet}'}}\n")
+    proc = run_snakemake(tmp_path, "-n", config_file=config, check=False)
+    assert proc.returncode != 0
+    assert "lines.tsv: line 3: utterance 'privet': the voice 'en-us'" in proc.stdout
+    # the run's voice (utterances.voice) reads it
+    config.write_text(f"utterances: {{sheet: '{sheet}', voice: ru}}\n")
+    assert "This was a dry-run" in run_snakemake(tmp_path, "-n", config_file=config).stdout
+
+
 def test_extract_frames_outputs(two_clip_run):
     work, clips, _ = two_clip_run
     for clip in clips:

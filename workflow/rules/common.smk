@@ -113,13 +113,16 @@ from lipsync.sheets import Utterance, read_utterance_sheet, reference_videos
 
 
 def _utterances():
-    sheet = config["utterances"]["sheet"]
+    sheet, voice = config["utterances"]["sheet"], config["utterances"]["voice"]
     if sheet == "demo":
         from lipsync.demo.sentences import NOVEL
+        from lipsync.voices import check_speakable
 
         ids = [f"novel_{k + 1:02d}" for k in range(len(NOVEL))]
-        return {i: Utterance(id=i, kind="text", text=t) for i, t in zip(ids, NOVEL)}
-    return {u.id: u for u in read_utterance_sheet(sheet)}
+        for text in NOVEL:
+            check_speakable(text, voice)
+        return {i: Utterance(id=i, kind="text", text=t, voice=voice) for i, t in zip(ids, NOVEL)}
+    return {u.id: u for u in read_utterance_sheet(sheet, voice=voice)}
 
 
 UTTERANCES = _utterances()

@@ -126,6 +126,14 @@ properties:
         type: string
         default: demo
         description: '"demo" (the demo corpus novel lines) or the path of an utterance sheet TSV'
+      voice:
+        type: string
+        minLength: 1
+        default: en-us
+        description: >-
+          espeak-ng voice of the `text` lines (e.g. en-us, en-gb-x-rp, de, fr, es); a sheet's
+          `voice` column overrides it per line. Text a voice would spell out as character
+          names (another script, emoji) is refused, naming the line.
       batch_size:
         type: integer
         minimum: 1
