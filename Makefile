@@ -3,6 +3,8 @@
 #   make test   create the environment if missing, then run the test suite
 # `make bench` runs the benchmarks (JSON under results/bench/); `make interop` imports one line
 # of a finished run (`make run`) into Blender (bpy from PyPI, its own venv) and checks it.
+# `make faults` runs the full fault injection (python -m lipsync.faults); `make cluster-test`
+# the demo on a real one-machine SLURM cluster (root; scripts/slurm-cluster.sh).
 
 SHELL := /bin/bash
 VENV := .venv
@@ -21,7 +23,7 @@ BPY_VERSION := 4.2.0
 BLENDER_DEBIAN_PACKAGES := libx11-6 libxi6 libxxf86vm1 libxfixes3 libxrender1 libsm6 libxkbcommon0 libgl1
 INTEROP_RESULTS ?= results
 
-.PHONY: env run test bench interop clean
+.PHONY: env run test bench interop faults cluster-test clean
 
 env: $(STAMP) $(PLAYER)
 
@@ -57,6 +59,12 @@ bench: env
 interop: env $(INTEROP_VENV)/.installed
 	$(PY) -m lipsync.interop $(INTEROP_RESULTS) $(INTEROP_ARGS) -o $(INTEROP_RESULTS)/interop/expect.json
 	$(INTEROP_VENV)/bin/python scripts/blender_interop.py $(INTEROP_RESULTS)/interop/expect.json $(INTEROP_RESULTS)/interop
+
+faults: env
+	$(PY) -m lipsync.faults --json results/bench/faults.json
+
+cluster-test: env
+	LIPSYNC_CLUSTER_TEST=1 LIPSYNC_CLUSTER_REPORT=results/bench/cluster.json $(VENV)/bin/pytest -q -s tests/test_cluster.py
 
 clean:
 	rm -rf results .snakemake
