@@ -208,6 +208,88 @@ def opening_correlation(pred_opening, true_opening):
     return float(np.clip(np.sum(dp * dt) / np.sqrt(np.sum(dp**2) * np.sum(dt**2)), -1.0, 1.0))
 
 
+BILABIALS = ("p", "b", "m")
+#: Lips count as closed below this inner-lip opening, as a fraction of the mouth width
+#: (about 2.5 mm on a 5 cm mouth). Tracked GRID s1 frames: the narrowest frame of 94 % of
+#: /p b m/ phones is below it, of 26 % of vowels.
+CLOSED_FRACTION = 0.05
+
+
+def closed_phones(opening_ratio, times, phones, labels=BILABIALS, closed_fraction=CLOSED_FRACTION):
+    """Whether the lips close during each phone of ``labels``.
+
+    Parameters
+    ----------
+    opening_ratio : ndarray, (T,)
+        Inner-lip opening over mouth width at each frame (NaN: unknown).
+    times : ndarray, (T,)
+        Frame times (s).
+    phones : sequence of (start_s, end_s, label)
+    labels : sequence of str
+        The phones looked at.
+    closed_fraction : float
+        Closed below this ratio.
+
+    Returns
+    -------
+    ndarray of float, (n,)
+        For each phone of ``labels`` in order: 1.0 if the narrowest of its frames (those
+        whose time lies in ``[start, end)``, or the frame nearest its middle if none does) is
+        below ``closed_fraction``, 0.0 if not, NaN if those frames are all unknown.
+    """
+    ratio = np.asarray(opening_ratio, dtype=float)
+    times = np.asarray(times, dtype=float)
+    out = []
+    for start, end, label in phones:
+        if label not in labels:
+            continue
+        idx = np.flatnonzero((times >= start) & (times < end))
+        if idx.size == 0:
+            idx = np.array([int(np.argmin(np.abs(times - 0.5 * (start + end))))])
+        r = ratio[idx]
+        out.append(float(np.nanmin(r) < closed_fraction) if np.isfinite(r).any() else np.nan)
+    return np.asarray(out, dtype=float)
+
+
+def bilabial_closure(pred_closed, true_closed):
+    """Share of the bilabials the tracked lips close in which the predicted lips close too.
+
+    Parameters
+    ----------
+    pred_closed, true_closed : ndarray, (n,)
+        :func:`closed_phones` of the prediction and of the tracked face, same phones.
+
+    Returns
+    -------
+    float
+        NaN if the tracked lips close in none of them.
+    """
+    pred, true = _pair(pred_closed, true_closed, 1, "bilabial_closure")
+    ok = np.isfinite(pred) & (true == 1.0)
+    return float(np.mean(pred[ok] == 1.0)) if ok.any() else float("nan")
+
+
+def roughness(opening):
+    """Mean absolute second difference of an opening curve over consecutive known frames.
+
+    Parameters
+    ----------
+    opening : ndarray, (T,)
+
+    Returns
+    -------
+    (total, count) : (float, int)
+        Sum of |o[t+1] − 2 o[t] + o[t−1]| over triples of finite values, and their number, so
+        that clips are pooled by summing both.
+    """
+    o = np.asarray(opening, dtype=float)
+    if o.size < 3:
+        return 0.0, 0
+    d2 = o[2:] - 2.0 * o[1:-1] + o[:-2]
+    ok = np.isfinite(d2)
+    return float(np.abs(d2[ok]).sum()), int(ok.sum())
+
+
 # ----------------------------------------------------------------------------- baselines
 def _n_frames(phones, fps, n_frames, source=None):
     from lipsync.synthesis import n_frames_for, phone_intervals

@@ -46,6 +46,7 @@ __all__ = [
     "MEDIAPIPE_TO_IBUG68",
     "IBUG68_MIRROR",
     "mouth_opening",
+    "mouth_width",
     "symmetry_permutation",
 ]
 
@@ -195,6 +196,22 @@ def mouth_opening(canonical):
     """
     canonical = np.asarray(canonical)
     return np.linalg.norm(canonical[..., UPPER_LIP_MID, :] - canonical[..., LOWER_LIP_MID, :], axis=-1)
+
+
+def mouth_width(canonical):
+    """Distance between the mouth corners (:data:`MOUTH_CORNERS`).
+
+    Parameters
+    ----------
+    canonical : ndarray, shape (T, 478, 3) or (478, 3)
+
+    Returns
+    -------
+    ndarray, shape (T,) or ()
+        In the units of ``canonical``; NaN for invalid frames.
+    """
+    canonical = np.asarray(canonical)
+    return np.linalg.norm(canonical[..., MOUTH_CORNERS[0], :] - canonical[..., MOUTH_CORNERS[1], :], axis=-1)
 
 
 def symmetry_permutation(points, mirror_axis=0):
