@@ -18,6 +18,8 @@ characters: [performer]
 utterances:
   sheet: demo            # "demo" (the demo's novel lines, spoken by espeak-ng) or a TSV
 
+model:
+  kind: context          # the mouth model that animates the lines (ezzat: the seed's)
+
 synthesis:
-  fps: 30
-  lambda: auto           # cross-validated over the training clips
+  fps: 30                # output frame rate

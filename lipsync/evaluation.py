@@ -1,56 +1,29 @@
-"""Held-out evaluation of synthesized weight trajectories against the video, and baselines.
+"""Held-out evaluation of the mouth models against the video, beside three baselines.
 
-A held-out clip has its phone timings, its frames' timestamps, the "real" weights of its
-frames (MeshIK cross-mapped weights, or NNLS key-shape weights for the performer) and its
-tracked, head-pose-free landmarks. A method predicts a (T, K) weight trajectory from the
-phones alone; the metrics compare it with the clip:
+A held-out clip (:class:`EvalClip`) is a training clip the models were not fitted on
+(:func:`lipsync.training.split_clips`): its line (phones and audio), its frames' timestamps,
+its real weights (the character's cross-mapped weights) and its tracked head-pose-free
+landmarks. Every method predicts the clip's weights at its frame timestamps from the line
+alone; :func:`score` compares them with the clip (metrics in :mod:`lipsync.metrics`).
 
-``weight_rmse``
-    Root mean square difference of predicted and real weights over frames and dimensions.
-``lve_mm2``
-    Lip vertex error (FaceFormer, CodeTalker): per frame the largest squared distance over
-    the lip landmarks between the reconstructed and the tracked face, averaged over frames.
-    Canonical cm are turned into mm², so numbers read like the literature's (not comparable
-    across datasets: these are 2D+depth mediapipe landmarks of a 9 cm inter-ocular face).
-``landmark_error``
-    Mean Euclidean distance of reconstructed and tracked mouth-and-jaw landmarks, divided by
-    the clip's inter-ocular distance (outer eye corners), unitless.
-``opening_corr``
-    Pearson correlation over time of the inner-lip opening (:func:`lipsync.landmarks.mouth_opening`)
-    of the reconstructed face and of the tracked face.
+Methods, in the order of the tables:
 
-Reconstruction (the cross-mapping convention of :func:`lipsync.sculpts.control_targets`):
-landmarks of a frame with weights w are ``L_n + Σ_k w_k (L_k − L_n)`` with ``L_k`` the
-key-shapes' canonical landmarks and ``n`` the neutral key-shape, i.e. the shortfall ``1 − Σw``
-of the (non-normalised) NNLS weights goes to the neutral face. Without a neutral index the
-plain sum ``Σ_k w_k L_k`` (the paper's formula) is used.
+- every fitted model, by its kind (:mod:`lipsync.models`: ``context``, ``ezzat``);
+- ``linear``: the phone means of the ``ezzat`` model placed at the phone centres and linearly
+  interpolated (:func:`baseline_linear`);
+- ``step``: the mean of the phone sounding at each frame (:func:`baseline_step`);
+- ``closed``: a closed mouth throughout, the neutral key-shape (one-hot) or the ``sil`` mean;
+- ``measured``: the clip's real weights themselves, the floor set by the key-shapes and the
+  reconstruction (not a prediction).
 
-Methods (:data:`METHODS`):
+The two phone-mean baselines use the ``ezzat`` model's Gaussians at its learned offset (they
+are Eq. 2 with the trajectory replaced), so they need an ``ezzat`` model among the models.
 
-``synthesis``
-    :func:`lipsync.synthesis.synthesize_trajectory` (Eq. 2) at the clip's own frame rate.
-``synthesis_raw``
-    A diagnostic: the synthesis without dividing each frame by its sum
-    (:func:`lipsync.synthesis.synthesize_trajectory` with ``sum_to_one=False``). With
-    sparse non-negative key-shape weights the per-dimension precisions of Eq. 2 pull every
-    dimension towards its lowest-variance (often zero-weight) phone near phone boundaries,
-    so the raw weights sum to less than one there and the shortfall goes to the (closed)
-    neutral face; this row shows what the normalisation buys.
-``step``
-    The phone's mean held over each phone (:func:`baseline_step`).
-``linear``
-    Linear interpolation between phone means placed at the phone centres (:func:`baseline_linear`).
-``closed``
-    A closed mouth throughout: the neutral key-shape (one-hot), or the ``sil`` mean.
-``measured``
-    The clip's real weights themselves: the floor set by the key-shapes and reconstruction
-    (not a prediction; its ``weight_rmse`` is 0).
-
-Frame times: trajectories are made at the clip's frame rate (GRID: 25 fps) on the grid
-``t / fps`` and read at the clip's frame timestamps by linear interpolation
-(:func:`resample_trajectory`), so they are compared with the frames shown at those times.
-Frames with NaN in the real weights or tracked landmarks (invalid tracking) are left out of
-every metric. A constant prediction (``closed``) has no opening correlation (NaN).
+Scores: ``weight_rmse``, ``lve_mm2``, ``landmark_error`` and ``opening_corr`` are computed per
+clip and averaged over clips; ``bilabial_closure`` and ``smoothness`` (predicted over tracked
+:func:`lipsync.metrics.roughness` of the opening) are pooled over all clips, since one clip
+holds only a few bilabials. :func:`character_lip_error` adds the lip vertex error on the
+character's mesh (both weight sets turned into meshes by MeshIK's nonlinear blend).
 """
 
 from dataclasses import dataclass
@@ -59,310 +32,116 @@ import numpy as np
 
 from lipsync.errors import InputError
 
-METHODS = ("synthesis", "synthesis_raw", "linear", "step", "closed", "measured")
-METRICS = ("weight_rmse", "lve_mm2", "landmark_error", "opening_corr")
+BASELINES = ("linear", "step", "closed", "measured")
+METRICS = ("weight_rmse", "lve_mm2", "landmark_error", "opening_corr", "bilabial_closure", "smoothness")
 _CM2_TO_MM2 = 100.0
 
 
-# ----------------------------------------------------------------------------- metrics
-def _pair(pred, true, ndim, what):
-    pred, true = np.asarray(pred, dtype=float), np.asarray(true, dtype=float)
-    if pred.shape != true.shape or pred.ndim != ndim:
-        raise InputError(f"{what}: predicted {pred.shape} and real {true.shape} must be equal {ndim}-D shapes")
-    return pred, true
+@dataclass
+class EvalClip:
+    """One held-out clip.
 
-
-def _finite_rows(*arrays):
-    ok = np.ones(len(arrays[0]), dtype=bool)
-    for a in arrays:
-        ok &= np.isfinite(a.reshape(len(a), -1)).all(axis=1)
-    return ok
-
-
-def weight_rmse(pred, true):
-    """Root mean square weight difference over the frames where both are finite.
-
-    Parameters
+    Attributes
     ----------
-    pred, true : ndarray, (T, K)
-
-    Returns
-    -------
-    float
-        NaN if no frame is finite in both.
-    """
-    pred, true = _pair(pred, true, 2, "weight_rmse")
-    ok = _finite_rows(pred, true)
-    return float(np.sqrt(np.mean((pred[ok] - true[ok]) ** 2))) if ok.any() else float("nan")
-
-
-def lip_vertex_error(pred_points, true_points, lip_ids=None):
-    """Lip vertex error: mean over frames of the largest squared lip-vertex distance.
-
-    Parameters
-    ----------
-    pred_points, true_points : ndarray, (T, n, 3)
-        Points in the same frame and units.
-    lip_ids : array_like of int, optional
-        Rows of the lip vertices; all points if omitted.
-
-    Returns
-    -------
-    float
-        In squared units of the points; NaN if no frame is finite in both.
-    """
-    pred, true = _pair(pred_points, true_points, 3, "lip_vertex_error")
-    if lip_ids is not None:
-        ids = np.asarray(lip_ids, dtype=int)
-        pred, true = pred[:, ids], true[:, ids]
-    ok = _finite_rows(pred, true)
-    if not ok.any():
-        return float("nan")
-    return float(np.mean(np.max(np.sum((pred[ok] - true[ok]) ** 2, axis=2), axis=1)))
-
-
-def reconstruct_landmarks(weights, keyshape_canonical, ids=None, neutral_index=None):
-    """Landmarks of weighted key-shape blends (module docstring, Reconstruction).
-
-    Parameters
-    ----------
-    weights : ndarray, (T, K)
-    keyshape_canonical : ndarray, (K, 478, 3)
-        Canonical landmarks of the key-shapes.
-    ids : array_like of int, optional
-        Landmarks to reconstruct (all if omitted).
-    neutral_index : int, optional
-        Neutral key-shape: blend displacements from it; plain sum if None.
-
-    Returns
-    -------
-    ndarray, (T, n, 3)
-    """
-    weights = np.asarray(weights, dtype=float)
-    L = np.asarray(keyshape_canonical, dtype=float)
-    if weights.ndim != 2 or L.ndim != 3 or L.shape[0] != weights.shape[1]:
-        raise InputError(f"weights {weights.shape} do not match key-shape landmarks {L.shape}")
-    if ids is not None:
-        L = L[:, np.asarray(ids, dtype=int)]
-    if neutral_index is None:
-        return np.einsum("tk,knd->tnd", weights, L)
-    base = L[int(neutral_index)]
-    return base + np.einsum("tk,knd->tnd", weights, L - base)
-
-
-def landmark_error(pred_w, keyshape_canonical, tracked_canonical, ids, interocular, neutral_index=None):
-    """Mean landmark distance of reconstructed vs tracked faces over the inter-ocular distance.
-
-    Parameters
-    ----------
-    pred_w : ndarray, (T, K)
-    keyshape_canonical : ndarray, (K, 478, 3)
-    tracked_canonical : ndarray, (T, 478, 3)
-        The clip's head-pose-free landmarks (NaN for invalid frames, which are skipped).
-    ids : array_like of int
-        Landmarks compared (e.g. :data:`lipsync.landmarks.MOUTH_AND_JAW`).
-    interocular : float
-        Outer-eye-corner distance of the clip, same units as the landmarks.
-    neutral_index : int, optional
-        See :func:`reconstruct_landmarks`.
-
-    Returns
-    -------
-    float
-        Unitless; NaN if no frame is finite.
-    """
-    ids = np.asarray(ids, dtype=int)
-    pred = reconstruct_landmarks(pred_w, keyshape_canonical, ids, neutral_index)
-    true = np.asarray(tracked_canonical, dtype=float)[:, ids]
-    pred, true = _pair(pred, true, 3, "landmark_error")
-    if not float(interocular) > 0:
-        raise InputError(f"inter-ocular distance must be positive, got {interocular}")
-    ok = _finite_rows(pred, true)
-    if not ok.any():
-        return float("nan")
-    return float(np.mean(np.linalg.norm(pred[ok] - true[ok], axis=2)) / float(interocular))
-
-
-def opening_correlation(pred_opening, true_opening):
-    """Pearson correlation of two mouth-opening curves over the frames finite in both.
-
-    Parameters
-    ----------
-    pred_opening, true_opening : ndarray, (T,)
-
-    Returns
-    -------
-    float
-        In [-1, 1]; NaN if fewer than 2 frames or either curve is constant.
-    """
-    pred, true = _pair(pred_opening, true_opening, 1, "opening_correlation")
-    ok = np.isfinite(pred) & np.isfinite(true)
-    pred, true = pred[ok], true[ok]
-    if pred.size < 2:
-        return float("nan")
-    dp, dt = pred - pred.mean(), true - true.mean()
-    # a constant curve (up to rounding) has no correlation with anything
-    if np.abs(dp).max() <= 1e-9 * max(np.abs(pred).max(), 1e-300) or \
-            np.abs(dt).max() <= 1e-9 * max(np.abs(true).max(), 1e-300):
-        return float("nan")
-    return float(np.clip(np.sum(dp * dt) / np.sqrt(np.sum(dp**2) * np.sum(dt**2)), -1.0, 1.0))
-
-
-BILABIALS = ("p", "b", "m")
-#: Lips count as closed below this inner-lip opening, as a fraction of the mouth width
-#: (about 2.5 mm on a 5 cm mouth). Tracked GRID s1 frames: the narrowest frame of 94 % of
-#: /p b m/ phones is below it, of 26 % of vowels.
-CLOSED_FRACTION = 0.05
-
-
-def closed_phones(opening_ratio, times, phones, labels=BILABIALS, closed_fraction=CLOSED_FRACTION):
-    """Whether the lips close during each phone of ``labels``.
-
-    Parameters
-    ----------
-    opening_ratio : ndarray, (T,)
-        Inner-lip opening over mouth width at each frame (NaN: unknown).
+    clip : str
+    line : lipsync.models.Line
+        Its phones and audio.
     times : ndarray, (T,)
-        Frame times (s).
-    phones : sequence of (start_s, end_s, label)
-    labels : sequence of str
-        The phones looked at.
-    closed_fraction : float
-        Closed below this ratio.
+        Frame timestamps, s.
+    weights : ndarray, (T, K) or None
+        Real weights (NaN rows for invalid frames).
+    canonical : ndarray, (T, 478, 3) or None
+        Tracked head-pose-free landmarks (NaN rows for invalid frames).
+    interocular : float or None
+        Outer-eye-corner distance of the clip (units of ``canonical``).
+    """
+
+    clip: str
+    line: object
+    times: np.ndarray
+    weights: np.ndarray | None = None
+    canonical: np.ndarray | None = None
+    interocular: float | None = None
+
+
+def load_eval_clips(clips, crossmap, frames, textgrids, audio):
+    """:class:`EvalClip` of each held-out clip.
+
+    Parameters
+    ----------
+    clips : sequence of str
+    crossmap : mapping
+        :func:`lipsync.crossmap.load_crossmap` of the character.
+    frames, textgrids, audio : mapping
+        Clip id -> frame NPZ (:mod:`lipsync.tracking`), phone TextGrid, audio file.
 
     Returns
     -------
-    ndarray of float, (n,)
-        For each phone of ``labels`` in order: 1.0 if the narrowest of its frames (those
-        whose time lies in ``[start, end)``, or the frame nearest its middle if none does) is
-        below ``closed_fraction``, 0.0 if not, NaN if those frames are all unknown.
+    list of EvalClip
+        Clips without any valid frame are left out.
     """
-    ratio = np.asarray(opening_ratio, dtype=float)
-    times = np.asarray(times, dtype=float)
+    from lipsync.models import load_line
+    from lipsync.tracking import load_frames
+    from lipsync.training import clip_target
+
     out = []
-    for start, end, label in phones:
-        if label not in labels:
+    for clip in clips:
+        times, weights = clip_target(crossmap, clip)
+        if not np.isfinite(weights).all(axis=1).any():
             continue
-        idx = np.flatnonzero((times >= start) & (times < end))
-        if idx.size == 0:
-            idx = np.array([int(np.argmin(np.abs(times - 0.5 * (start + end))))])
-        r = ratio[idx]
-        out.append(float(np.nanmin(r) < closed_fraction) if np.isfinite(r).any() else np.nan)
-    return np.asarray(out, dtype=float)
-
-
-def bilabial_closure(pred_closed, true_closed):
-    """Share of the bilabials the tracked lips close in which the predicted lips close too.
-
-    Parameters
-    ----------
-    pred_closed, true_closed : ndarray, (n,)
-        :func:`closed_phones` of the prediction and of the tracked face, same phones.
-
-    Returns
-    -------
-    float
-        NaN if the tracked lips close in none of them.
-    """
-    pred, true = _pair(pred_closed, true_closed, 1, "bilabial_closure")
-    ok = np.isfinite(pred) & (true == 1.0)
-    return float(np.mean(pred[ok] == 1.0)) if ok.any() else float("nan")
-
-
-def roughness(opening):
-    """Mean absolute second difference of an opening curve over consecutive known frames.
-
-    Parameters
-    ----------
-    opening : ndarray, (T,)
-
-    Returns
-    -------
-    (total, count) : (float, int)
-        Sum of |o[t+1] − 2 o[t] + o[t−1]| over triples of finite values, and their number, so
-        that clips are pooled by summing both.
-    """
-    o = np.asarray(opening, dtype=float)
-    if o.size < 3:
-        return 0.0, 0
-    d2 = o[2:] - 2.0 * o[1:-1] + o[:-2]
-    ok = np.isfinite(d2)
-    return float(np.abs(d2[ok]).sum()), int(ok.sum())
+        data = load_frames(frames[clip], fields=("valid", "canonical", "interocular"))
+        canonical = np.asarray(data["canonical"], dtype=float).copy()
+        canonical[~np.asarray(data["valid"], dtype=bool)] = np.nan
+        out.append(EvalClip(clip, load_line(clip, textgrids[clip], audio[clip]), times, weights, canonical,
+                            float(data["interocular"])))
+    return out
 
 
 # ----------------------------------------------------------------------------- baselines
-def _n_frames(phones, fps, n_frames, source=None):
-    from lipsync.synthesis import n_frames_for, phone_intervals
-
-    bounds, labels = phone_intervals(phones, source)
-    return bounds, labels, (n_frames_for(bounds, fps) if n_frames is None else int(n_frames))
-
-
 def baseline_closed(n_frames, neutral_w):
-    """The same (closed-mouth) weights in every frame.
-
-    Parameters
-    ----------
-    n_frames : int
-    neutral_w : array_like, (K,)
-
-    Returns
-    -------
-    ndarray, (n_frames, K)
-    """
+    """The same (closed-mouth) weights in every frame: (n_frames, K)."""
     neutral_w = np.asarray(neutral_w, dtype=float)
     if neutral_w.ndim != 1:
         raise InputError(f"neutral weights must have shape (K,), got {neutral_w.shape}")
     return np.tile(neutral_w, (int(n_frames), 1))
 
 
-def baseline_step(phones, model, fps, n_frames=None, source=None):
-    """Each frame gets the mean of the phone at its time t / fps (silence after the last).
+def baseline_step(phones, phoneme_model, times):
+    """Each frame gets the mean of the phone sounding at its time (silence outside the phones).
 
     Parameters
     ----------
-    phones : sequence of (start_s, end_s, phone), or an Alignment
-    model : lipsync.phonemes.PhonemeModel
-    fps : float
-    n_frames : int, optional
-        Default ceil(end × fps).
+    phones : sequence of (start_s, end_s, label)
+    phoneme_model : lipsync.phonemes.PhonemeModel
+    times : ndarray, (T,)
 
     Returns
     -------
     ndarray, (T, K)
     """
-    from lipsync.synthesis import frame_phones
+    from lipsync.phone_features import phone_labels_at
 
-    _, _, n_frames = _n_frames(phones, fps, n_frames, source)
-    means, _ = model.mean_var(frame_phones(phones, fps, n_frames, source), source)
-    return means
+    return phoneme_model.mean_var(phone_labels_at(phones, times))[0]
 
 
-def baseline_linear(phones, model, fps, n_frames=None, source=None):
-    """Phone means at the phone centres, linearly interpolated at the frame times t / fps.
+def baseline_linear(phones, phoneme_model, times):
+    """Phone means at the phone centres, linearly interpolated at ``times``.
 
-    Before the first centre and after the last the nearest mean is held (time past the last
-    phone is silence, as in synthesis).
-
-    Parameters
-    ----------
-    phones : sequence of (start_s, end_s, phone), or an Alignment
-    model : lipsync.phonemes.PhonemeModel
-    fps : float
-    n_frames : int, optional
+    Gaps between phones, and the time before the first and after the last, are silence
+    phones; outside the first and last centre the nearest mean is held.
 
     Returns
     -------
     ndarray, (T, K)
     """
-    from lipsync.arpabet import SILENCE
+    from lipsync.synthesis import phone_intervals
 
-    bounds, labels, n_frames = _n_frames(phones, fps, n_frames, source)
-    times = np.arange(n_frames) / float(fps)
-    if times[-1] > bounds[-1]:
-        bounds = np.append(bounds, times[-1] + 0.5 / fps)
-        labels = labels + [SILENCE]
-    means, _ = model.mean_var(labels, source)
+    times = np.asarray(times, dtype=float)
+    bounds, labels = phone_intervals(phones)
+    if times.size and times.max() > bounds[-1]:
+        bounds = np.append(bounds, times.max() + 1e-3)
+        labels = labels + ["sil"]
+    means, _ = phoneme_model.mean_var(labels)
     centres = 0.5 * (bounds[:-1] + bounds[1:])
     return np.stack([np.interp(times, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
 
@@ -390,133 +169,160 @@ def resample_trajectory(trajectory, fps, times):
 
 
 # ----------------------------------------------------------------------------- evaluation
-@dataclass
-class EvalClip:
-    """One held-out clip.
-
-    Attributes
-    ----------
-    clip : str
-    phones : list of (start_s, end_s, phone)
-    times : ndarray, (T,)
-        Frame timestamps, s.
-    fps : float
-        The clip's frame rate.
-    weights : ndarray, (T, K) or None
-        Real weights (NaN rows for invalid frames).
-    canonical : ndarray, (T, 478, 3) or None
-        Tracked head-pose-free landmarks (NaN rows for invalid frames).
-    interocular : float or None
-        Outer-eye-corner distance of the clip (units of ``canonical``).
-    """
-
-    clip: str
-    phones: list
-    times: np.ndarray
-    fps: float
-    weights: np.ndarray | None = None
-    canonical: np.ndarray | None = None
-    interocular: float | None = None
+def methods_for(models):
+    """The table's methods for a dict of models: their kinds, then :data:`BASELINES`."""
+    return (*models, *(BASELINES if "ezzat" in models else ("closed", "measured")))
 
 
-def predict(method, clip, model, neutral_w=None, lam=None, **synth_kwargs):
-    """A method's (T, K) weights at the clip's frame times (module docstring, Methods)."""
-    from lipsync.synthesis import DEFAULT_LAMBDA, synthesize_trajectory
-
-    times = np.asarray(clip.times, dtype=float)
-    if method == "measured":
-        if clip.weights is None:
-            raise InputError("method 'measured' needs the clip's real weights", clip.clip)
-        return np.asarray(clip.weights, dtype=float)
-    n = max(1, int(np.ceil(times.max() * clip.fps + 1e-6)) + 1)
-    if method in ("synthesis", "synthesis_raw"):
-        lam = DEFAULT_LAMBDA if lam is None else lam
-        traj = synthesize_trajectory(clip.phones, model, fps=clip.fps, lam=lam, n_frames=n,
-                                     source=clip.clip, sum_to_one=method == "synthesis", **synth_kwargs)
-    elif method == "step":
-        traj = baseline_step(clip.phones, model, clip.fps, n, clip.clip)
-    elif method == "linear":
-        traj = baseline_linear(clip.phones, model, clip.fps, n, clip.clip)
-    elif method == "closed":
-        if neutral_w is None:
-            neutral_w = model.mean_var(["sil"])[0][0]
-        traj = baseline_closed(n, neutral_w)
-    else:
-        raise InputError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
-    return resample_trajectory(traj, clip.fps, times)
-
-
-def evaluate_clips(clips, model, *, methods=METHODS, keyshape_canonical=None, neutral_index=None,
-                   lam=None, per_clip=False, **synth_kwargs):
-    """All metrics of all methods on held-out clips.
+def predictions(clips, models, neutral_index=None):
+    """Every method's weights for every clip.
 
     Parameters
     ----------
     clips : sequence of EvalClip
-    model : lipsync.phonemes.PhonemeModel
-        Fitted on the training clips only.
-    methods : sequence of str
-        From :data:`METHODS`; ``measured`` is skipped for clips without real weights.
-    keyshape_canonical : ndarray, (K, 478, 3), optional
-        Needed for the landmark metrics (``lve_mm2``, ``landmark_error``, ``opening_corr``),
-        which are NaN without it or without the clip's tracked landmarks.
+    models : dict
+        Kind -> fitted :class:`lipsync.models.MouthModel`; an ``ezzat`` one enables the
+        phone-mean baselines.
     neutral_index : int, optional
-        Neutral key-shape: the reconstruction convention and the ``closed`` baseline
-        (one-hot); without it, plain sums and the ``sil`` mean.
-    lam : float, optional
-        λ of the synthesis (default :data:`lipsync.synthesis.DEFAULT_LAMBDA`).
-    per_clip : bool
-        Return one row per (clip, method) instead of the means.
-    **synth_kwargs
-        ``order``, ``duration_weight``, ``ref_duration`` of the synthesis.
+        The neutral key-shape (the ``closed`` baseline); the ``sil`` mean without it.
+
+    Returns
+    -------
+    dict
+        Method (:func:`methods_for`) -> list of (T_c, K) arrays, one per clip.
+    """
+    if not clips:
+        raise InputError("no held-out clips to evaluate")
+    if not models:
+        raise InputError("no model to evaluate")
+    out = {m: [] for m in methods_for(models)}
+    ezzat = models.get("ezzat")
+    K = next(iter(models.values())).n_weights_
+    if neutral_index is not None:
+        neutral = np.eye(K)[int(neutral_index)]
+    elif ezzat is not None:
+        neutral = ezzat.phoneme_model_.mean_var(["sil"])[0][0]
+    else:
+        raise InputError("the closed baseline needs a neutral key-shape or an ezzat model")
+    for clip in clips:
+        for kind, model in models.items():
+            out[kind].append(model.predict(clip.line, clip.times))
+        if ezzat is not None:
+            shifted = clip.times - ezzat.offset_
+            out["linear"].append(baseline_linear(clip.line.phones, ezzat.phoneme_model_, shifted))
+            out["step"].append(baseline_step(clip.line.phones, ezzat.phoneme_model_, shifted))
+        out["closed"].append(baseline_closed(len(clip.times), neutral))
+        out["measured"].append(np.asarray(clip.weights, dtype=float))
+    return out
+
+
+def score(clips, predicted, keyshape_canonical=None, neutral_index=None):
+    """All metrics of all methods (module docstring, Scores).
+
+    Parameters
+    ----------
+    clips : sequence of EvalClip
+    predicted : dict
+        Method -> list of (T_c, K) weights, one per clip (:func:`predictions`).
+    keyshape_canonical : ndarray, (K, 478, 3), optional
+        The key-shapes' canonical landmarks: needed for every metric but ``weight_rmse``.
+    neutral_index : int, optional
+        See :func:`lipsync.metrics.reconstruct_landmarks`.
 
     Returns
     -------
     pandas.DataFrame
-        Index ``method`` (in the order given), columns :data:`METRICS`: the mean over clips
-        of each per-clip metric (NaNs skipped), and ``clips``, the number of clips. With
-        ``per_clip``, one row per clip and method: columns ``clip``, ``method``, the metrics.
+        Index ``method`` (in the order of ``predicted``), columns :data:`METRICS` and
+        ``clips``; NaN where a metric cannot be computed.
     """
     import pandas as pd
 
     from lipsync import landmarks as lm
+    from lipsync import metrics as mt
 
-    if not clips:
-        raise InputError("no clips to evaluate")
-    K = model.means_.shape[1]
-    neutral_w = None
-    if neutral_index is not None:
-        neutral_w = np.zeros(K)
-        neutral_w[int(neutral_index)] = 1.0
     rows = []
-    for clip in clips:
-        for method in methods:
-            if method == "measured" and clip.weights is None:
+    for method, preds in predicted.items():
+        if len(preds) != len(clips):
+            raise InputError(f"method {method!r} has {len(preds)} predictions for {len(clips)} clips")
+        per_clip = {m: [] for m in METRICS[:4]}
+        closed_pred, closed_true = [], []
+        rough_pred, rough_true = np.zeros(2), np.zeros(2)
+        for clip, pred in zip(clips, preds):
+            per_clip["weight_rmse"].append(mt.weight_rmse(pred, clip.weights) if clip.weights is not None
+                                           else np.nan)
+            if keyshape_canonical is None or clip.canonical is None:
                 continue
-            pred = predict(method, clip, model, neutral_w, lam, **synth_kwargs)
-            row = {"clip": clip.clip, "method": method}
-            row["weight_rmse"] = (weight_rmse(pred, clip.weights) if clip.weights is not None
-                                  else float("nan"))
-            if keyshape_canonical is not None and clip.canonical is not None:
-                recon = reconstruct_landmarks(pred, keyshape_canonical, None, neutral_index)
-                tracked = np.asarray(clip.canonical, dtype=float)
-                row["lve_mm2"] = _CM2_TO_MM2 * lip_vertex_error(recon, tracked, lm.LIPS)
-                row["landmark_error"] = landmark_error(pred, keyshape_canonical, tracked,
-                                                       lm.MOUTH_AND_JAW, clip.interocular, neutral_index)
-                row["opening_corr"] = opening_correlation(lm.mouth_opening(recon), lm.mouth_opening(tracked))
-            else:
-                row.update({m: float("nan") for m in METRICS[1:]})
-            rows.append(row)
-    table = pd.DataFrame(rows, columns=["clip", "method", *METRICS])
-    if per_clip:
-        return table
-    summary = table.groupby("method", sort=False)[list(METRICS)].mean()
-    summary["clips"] = table.groupby("method", sort=False)["clip"].nunique()
-    return summary
+            recon = mt.reconstruct_landmarks(pred, keyshape_canonical, None, neutral_index)
+            tracked = clip.canonical
+            per_clip["lve_mm2"].append(_CM2_TO_MM2 * mt.lip_vertex_error(recon, tracked, lm.LIPS))
+            per_clip["landmark_error"].append(mt.landmark_error(pred, keyshape_canonical, tracked, lm.MOUTH_AND_JAW,
+                                                                clip.interocular, neutral_index))
+            o_pred, o_true = lm.mouth_opening(recon), lm.mouth_opening(tracked)
+            per_clip["opening_corr"].append(mt.opening_correlation(o_pred, o_true))
+            phones = clip.line.phones
+            closed_pred.append(mt.closed_phones(o_pred / lm.mouth_width(recon), clip.times, phones))
+            closed_true.append(mt.closed_phones(o_true / lm.mouth_width(tracked), clip.times, phones))
+            rough_pred += mt.roughness(np.where(np.isfinite(o_true), o_pred, np.nan))
+            rough_true += mt.roughness(o_true)
+        row = {m: (float(np.nanmean(v)) if np.isfinite(v).any() else np.nan) for m, v in per_clip.items()}
+        row["bilabial_closure"] = (mt.bilabial_closure(np.concatenate(closed_pred), np.concatenate(closed_true))
+                                   if closed_pred else np.nan)
+        row["smoothness"] = (float((rough_pred[0] / rough_pred[1]) / (rough_true[0] / rough_true[1]))
+                             if rough_pred[1] > 0 and rough_true[0] > 0 else np.nan)
+        if method == "closed":
+            row["opening_corr"] = np.nan  # a constant opening has no correlation
+        row["clips"] = len(clips)
+        rows.append({"method": method, **row})
+    return pd.DataFrame(rows).set_index("method")[[*METRICS, "clips"]]
+
+
+def character_lip_error(ik, clips, predicted, lip_ids, mm_per_unit=10.0):
+    """Lip vertex error on the character's mesh, per method (mean over clips, mm²).
+
+    Each method's weights and the clip's real weights are both turned into meshes by the
+    nonlinear blend (:meth:`lipsync.meshik.MeshIK.blend`) and compared on the character's lip
+    vertices (:func:`lipsync.metrics.lip_vertex_error`); frames without real weights are
+    skipped.
+
+    Parameters
+    ----------
+    ik : lipsync.meshik.MeshIK
+        The character's sculpts.
+    clips : sequence of EvalClip
+    predicted : dict
+        Method -> list of (T_c, K) weights (:func:`predictions`).
+    lip_ids : array_like of int
+        The character's lip vertices (e.g. iBUG-68 points 48-67).
+    mm_per_unit : float
+        Millimetres per mesh unit (10 for a mesh in cm).
+
+    Returns
+    -------
+    dict
+        Method -> mean lip vertex error in mm² (0 for ``measured``).
+    """
+    from lipsync.metrics import lip_vertex_error
+
+    errors = {m: [] for m in predicted}
+    for c, clip in enumerate(clips):
+        ok = np.isfinite(clip.weights).all(axis=1)
+        if not ok.any():
+            continue
+        true_points = ik.blend(clip.weights[ok])
+        for method, preds in predicted.items():
+            points = true_points if method == "measured" else ik.blend(preds[c][ok])
+            errors[method].append(lip_vertex_error(points, true_points, lip_ids) * mm_per_unit**2)
+    return {m: float(np.mean(e)) if e else float("nan") for m, e in errors.items()}
+
+
+def table_json(table):
+    """A :func:`score` table as ``{method: {metric: value or None}}`` (JSON; NaN -> None)."""
+    return {m: {k: (None if v is None or not np.isfinite(v) else float(v)) for k, v in row.items()}
+            for m, row in table.to_dict(orient="index").items()}
 
 
 def evaluation_markdown(df, digits=4):
-    """A Markdown table of :func:`evaluate_clips` means; NaN shows as ``n/a``.
+    """A Markdown table of :func:`score`; NaN shows as ``n/a``.
 
     Parameters
     ----------
@@ -545,52 +351,88 @@ def evaluation_markdown(df, digits=4):
     return "\n".join(lines) + "\n"
 
 
-def character_lip_error(ik, clips, model, lip_ids, *, methods=METHODS, neutral_index=None, lam=None,
-                        mm_per_unit=10.0, **synth_kwargs):
-    """Lip vertex error on the character's mesh, per method (mean over clips).
-
-    Each method's weights and the clip's real (cross-mapped) weights are both turned into
-    meshes by the nonlinear blend (:meth:`lipsync.meshik.MeshIK.blend`), and compared on
-    the character's lip vertices (:func:`lip_vertex_error`).
-
-    Parameters
-    ----------
-    ik : lipsync.meshik.MeshIK
-        The character's sculpts.
-    clips : sequence of EvalClip
-        With ``weights`` (the real weights; frames with NaN are skipped).
-    model : lipsync.phonemes.PhonemeModel
-    lip_ids : array_like of int
-        The character's lip vertices (e.g. iBUG-68 points 48-67).
-    mm_per_unit : float
-        Millimetres per mesh unit (10 for a mesh in cm); the result is in mm².
+def opening_curves(clip, predicted, keyshape_canonical, neutral_index=None):
+    """The tracked and every method's inner-lip opening of one clip (canonical cm).
 
     Returns
     -------
     dict
-        method -> mean lip vertex error in mm².
+        ``"tracked"`` and each method -> (T,) opening (NaN where the tracking is invalid).
     """
-    K = model.means_.shape[1]
-    neutral_w = None
-    if neutral_index is not None:
-        neutral_w = np.zeros(K)
-        neutral_w[int(neutral_index)] = 1.0
-    errors = {m: [] for m in methods}
-    for clip in clips:
-        ok = np.isfinite(clip.weights).all(axis=1)
-        if not ok.any():
-            continue
-        true_points = ik.blend(clip.weights[ok])
-        for method in methods:
-            pred = predict(method, clip, model, neutral_w, lam, **synth_kwargs)[ok]
-            errors[method].append(lip_vertex_error(ik.blend(pred), true_points, lip_ids) * mm_per_unit**2)
-    return {m: float(np.mean(e)) if e else float("nan") for m, e in errors.items()}
+    from lipsync import landmarks as lm
+    from lipsync.metrics import reconstruct_landmarks
+
+    out = {"tracked": lm.mouth_opening(clip.canonical)}
+    for method, pred in predicted.items():
+        out[method] = lm.mouth_opening(reconstruct_landmarks(pred, keyshape_canonical, None, neutral_index))
+    return out
 
 
-def held_out(clips, every=10):
-    """The held-out clips: every ``every``-th clip id in sorted order, starting with the first.
+def evaluate(clips, models, keyshape_canonical=None, neutral_index=None, ik=None, lip_ids=None, mm_per_unit=10.0):
+    """The held-out evaluation of the evaluate rule, as a JSON-able dict.
 
-    A fixed rule (GRID s1's 200 clips: 20 held out, 180 for training) that does not depend
-    on the order of the sheet.
+    Parameters
+    ----------
+    clips : sequence of EvalClip
+    models : dict
+        Kind -> fitted model (an ``ezzat`` one for the phone-mean baselines).
+    keyshape_canonical : ndarray, (K, 478, 3), optional
+    neutral_index : int, optional
+    ik : lipsync.meshik.MeshIK, optional
+        The character's sculpts: adds ``character_lve_mm2`` (with ``lip_ids``).
+    lip_ids : array_like of int, optional
+    mm_per_unit : float
+
+    Returns
+    -------
+    dict
+        ``held_out_clips``, ``methods`` (:func:`table_json`), ``markdown``, ``models``
+        (:func:`lipsync.models.describe` of each), and ``example``: the first clip's phones,
+        frame times, the opening curves of the tracked face and every method
+        (:func:`opening_curves`) and every method's weights, for the report's plots.
     """
-    return [c for i, c in enumerate(sorted(clips)) if i % int(every) == 0]
+    from lipsync.models import describe
+
+    predicted = predictions(clips, models, neutral_index)
+    table = score(clips, predicted, keyshape_canonical, neutral_index)
+    if ik is not None and lip_ids is not None:
+        lve = character_lip_error(ik, clips, predicted, lip_ids, mm_per_unit)
+        table["character_lve_mm2"] = [lve[m] for m in table.index]
+    first = {m: p[0] for m, p in predicted.items()}
+    example = {"clip": clips[0].clip, "times": clips[0].times.tolist(),
+               "phones": [list(p) for p in clips[0].line.phones],
+               "weights": {m: np.nan_to_num(w).tolist() for m, w in first.items()}}
+    if keyshape_canonical is not None and clips[0].canonical is not None:
+        curves = opening_curves(clips[0], first, keyshape_canonical, neutral_index)
+        example["opening"] = {m: [None if not np.isfinite(v) else float(v) for v in c] for m, c in curves.items()}
+    return {"held_out_clips": [c.clip for c in clips], "methods": table_json(table),
+            "markdown": evaluation_markdown(table), "models": {k: describe(m) for k, m in models.items()},
+            "example": example}
+
+
+def evaluate_lines(clips, trajectories, label, keyshape_canonical=None, neutral_index=None, ik=None, lip_ids=None,
+                   mm_per_unit=10.0):
+    """The workflow's own output for held-out lines (their trajectory files) against their clips.
+
+    Parameters
+    ----------
+    clips : sequence of EvalClip
+        The held-out clips that were animated as lines (the line id is the clip id).
+    trajectories : sequence of (weights (T, K), fps)
+        Each line's animated trajectory (:func:`lipsync.trajectories.read_trajectory`), in the
+        order of ``clips``; read at the clip's frame times.
+    label : str
+        The method name in the table (e.g. ``"context (workflow)"``).
+
+    Returns
+    -------
+    dict
+        ``lines``, ``methods`` (the line method and ``measured``), ``markdown``.
+    """
+    predicted = {label: [resample_trajectory(w, fps, c.times) for c, (w, fps) in zip(clips, trajectories)],
+                 "measured": [np.asarray(c.weights, dtype=float) for c in clips]}
+    table = score(clips, predicted, keyshape_canonical, neutral_index)
+    if ik is not None and lip_ids is not None:
+        lve = character_lip_error(ik, clips, predicted, lip_ids, mm_per_unit)
+        table["character_lve_mm2"] = [lve[m] for m in table.index]
+    return {"lines": [c.clip for c in clips], "methods": table_json(table), "markdown": evaluation_markdown(table)}

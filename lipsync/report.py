@@ -12,10 +12,14 @@ Page layout, in order (a section is left out when its input is empty):
    CSV, …).
 3. *Key-shapes*: the contact sheet and the key-shape metrics.
 4. *Characters*: the sculpt sheet of each character and the cross-mapping metrics.
-5. *Phoneme model*: the per-phoneme model plot.
+5. *Mouth models*: per character, every model and baseline on the held-out clips (the
+   evaluate rule's JSON; the model that animates marked), the workflow's own output for
+   held-out lines, the mouth opening of one held-out clip as tracked and as every method
+   predicts it, and per model its predicted weights, cross-validation curves, parameters and
+   learned values (pictures from :mod:`lipsync.report_models`); then the seed model's
+   per-phoneme plot.
 6. *Weight trajectories*: one plot per given trajectory (made here, see
    :func:`plot_trajectory`), phones shaded and labelled along the time axis.
-7. *Evaluation*: the evaluation table.
 8. *Benchmarks*: one table per ``results/bench/*.json`` file, nested keys flattened to
    dotted names (``usdc_point_cache.write_s``); ``machine`` and ``note`` as a caption.
 
@@ -132,9 +136,13 @@ class ReportInputs:
         Cross-mapping metrics; a dict of character -> dict shows one table per character.
     phoneme_plot : path
         Per-phoneme model PNG.
+    models : dict
+        Character -> the evaluate rule's JSON (:func:`lipsync.evaluation.evaluate`).
+    model_lines : dict
+        Character -> the evaluate_lines rule's JSON, where the run has held-out lines.
+    chosen_model : str
+        The model kind that animates the lines.
     trajectories : list of Trajectory (or dicts of its fields)
-    evaluation : pandas.DataFrame or list of dict
-        The evaluation table; a DataFrame's named index becomes the first column.
     bench : list of path, or dict of name -> dict
         Benchmark JSON files (``results/bench/*.json``) or their loaded contents.
     utterances : list of dict
@@ -153,8 +161,10 @@ class ReportInputs:
     sculpt_sheets: dict = field(default_factory=dict)
     crossmap_metrics: dict = field(default_factory=dict)
     phoneme_plot: object = None
+    models: dict = field(default_factory=dict)
+    model_lines: dict = field(default_factory=dict)
+    chosen_model: object = None
     trajectories: list = field(default_factory=list)
-    evaluation: object = None
     bench: object = None
     utterances: list = field(default_factory=list)
     player_script: object = None
@@ -445,6 +455,45 @@ def _utterance_section(utterances, report_dir, with_player=False):
     return f"<table><thead><tr>{thead}</tr></thead>\n<tbody>\n{''.join(rows)}</tbody></table>\n"
 
 
+def _models_section(evaluations, lines, chosen):
+    """Per character: the held-out tables, the opening plot, each model's plots and values."""
+    from lipsync.report_models import plot_cv, plot_openings
+
+    parts = []
+    for character, doc in evaluations.items():
+        held = doc.get("held_out_clips", [])
+        parts.append(f"<h3>{_esc(character)}</h3>\n<p class=\"meta\">{len(held)} held-out clips, never seen by "
+                     f"the models: {_esc(', '.join(held))}</p>\n")
+        parts.append(html_table([{"method": m + (" (animates)" if m == chosen else ""), **v}
+                                 for m, v in doc["methods"].items()]))
+        if character in lines:
+            parts.append('<p class="meta">The lines the workflow animated for held-out clips (their own alignment, '
+                         "the model that animates, the trajectory files) against the clips' video:</p>\n")
+            parts.append(html_table([{"method": m, **v} for m, v in lines[character]["methods"].items()]))
+        example = doc.get("example") or {}
+        if example.get("opening"):
+            parts.append(_figure(plot_openings(example, f"{character}: held-out clip {example['clip']}"),
+                                 f"Mouth opening of held-out clip {example['clip']}: tracked and predicted",
+                                 "opening plot"))
+        cells = []
+        for kind, description in doc.get("models", {}).items():
+            cell = f"<h3>{_esc(kind)}{' (animates the lines)' if kind == chosen else ''}</h3>\n"
+            if kind in example.get("weights", {}):
+                times = np.asarray(example["times"], dtype=float)
+                fps = 1.0 / float(np.median(np.diff(times))) if len(times) > 1 else 25.0
+                png = plot_trajectory(np.asarray(example["weights"][kind], dtype=float), fps, example["phones"],
+                                      title=f"{kind}: {example['clip']}")
+                cell += _figure(png, f"{kind}: predicted key-shape weights of {example['clip']}", "trajectory plot")
+            cv = plot_cv(description)
+            if cv is not None:
+                cell += _figure(cv, f"{kind}: cross-validation over training clips (red: chosen)", "CV plot")
+            params = {k: v for k, v in description["params"].items() if not k.endswith("_grid")}
+            cell += kv_table({"learned": description["learned"], "params": params})
+            cells.append(f"<div>{cell}</div>")
+        parts.append(f'<div class="grid">{"".join(cells)}</div>\n')
+    return "".join(parts)
+
+
 def _load_bench(bench):
     """(name, flattened dict) per benchmark, from paths or a name -> dict mapping."""
     if isinstance(bench, dict):
@@ -530,8 +579,11 @@ def render_report(inputs, report_dir="."):
             body += kv_table(r.crossmap_metrics)
     add("characters", "Characters", body)
 
-    add("phonemes", "Phoneme model",
-        _figure(r.phoneme_plot, "Per-phoneme model", "phoneme model plot") if r.phoneme_plot is not None else "")
+    body = _models_section(r.models, r.model_lines, r.chosen_model) if r.models else ""
+    if r.phoneme_plot is not None:
+        body += "<h3>The seed model's Gaussians</h3>\n" + _figure(r.phoneme_plot, "Per-phoneme mean weights (ezzat)",
+                                                                 "phoneme model plot")
+    add("models", "Mouth models", body)
 
     body = ""
     for tr in r.trajectories:
@@ -539,10 +591,6 @@ def render_report(inputs, report_dir="."):
         png = plot_trajectory(tr.weights, tr.fps, tr.phones, tr.names, title=str(tr.id))
         body += _figure(png, f"Weight trajectory: {tr.id}", f"trajectory plot of {tr.id}")
     add("trajectories", "Weight trajectories", body)
-
-    if r.evaluation is not None:
-        rows = _dataframe_rows(r.evaluation)
-        add("evaluation", "Evaluation", html_table(rows) if rows else "")
 
     if r.bench:
         add("bench", "Benchmarks", _bench_section(r.bench))

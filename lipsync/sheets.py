@@ -261,7 +261,7 @@ def reference_videos(utterances, clips, hold_out_every=10):
     clips : mapping of str to TrainingClip
         The training sheet, by clip id.
     hold_out_every : int
-        The evaluation's hold-out rule (:func:`lipsync.evaluation.held_out`).
+        The hold-out rule of :func:`lipsync.training.split_clips`.
 
     Returns
     -------
@@ -269,9 +269,9 @@ def reference_videos(utterances, clips, hold_out_every=10):
         Utterance id -> video: the sheet's ``video`` column, else, for an utterance whose id
         is a held-out training clip, that clip's video. Utterances with neither are left out.
     """
-    from lipsync.evaluation import held_out
+    from lipsync.training import split_clips
 
-    held = set(held_out(clips, hold_out_every))
+    held = set(split_clips(clips, hold_out_every)[1])
     videos = {}
     for utt in utterances:
         if utt.video is not None:

@@ -299,7 +299,7 @@ def run_case(label, V, F, X, rigid, controls, weights, solve_frames, ref_frames=
         "weight_error_max": {"median": float(np.median(werr)), "max": float(werr.max())},
         "linear_lsq_start_weight_error_median": float(np.median(np.abs(w_lin - weights[:solve_frames]).max(1))),
         "mesh_error_vs_true_blend_max": {"median": float(np.median(perr)), "max": float(perr.max())},
-        "components": component_costs(mk, weights, pts, controls, targets, min(120, solve_frames)),
+        "component_costs": component_costs(mk, weights, pts, controls, targets, min(120, solve_frames)),
         "profile_meshik_top": profile,
         "profile_blend_top": profile_blend,
     }

@@ -27,7 +27,7 @@ from lipsync.models.base import Line, MouthModel, frame_times, load_line, normal
 from lipsync.models.context import ContextModel
 from lipsync.models.ezzat import EzzatModel
 
-__all__ = ["KINDS", "Line", "MouthModel", "ContextModel", "EzzatModel", "frame_times", "load_line",
+__all__ = ["KINDS", "Line", "MouthModel", "ContextModel", "EzzatModel", "describe", "frame_times", "load_line",
            "load_model", "make_model", "normalize_weights", "save_model"]
 
 #: Model kinds by name.
@@ -111,3 +111,17 @@ def load_model(path):
         return KINDS[kind](**params).set_learned_state(state)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"inconsistent {kind} model file: {exc}", path) from None
+
+
+def describe(model):
+    """A fitted model in words and numbers, for reports: ``{"kind", "params", "learned", "cv_results"}``.
+
+    ``learned`` holds the learned scalars (the chosen λ, α, offset, smoothing, …), not the
+    arrays; ``cv_results`` the model's cross-validation table (``cv_results_``).
+    """
+    model._check_fitted()
+    state = model.learned_state()
+    learned = {k: _jsonable(v) for k, v in state.items()
+               if k != "cv_results_" and not isinstance(v, (np.ndarray, dict, list, tuple))}
+    return {"kind": model.kind, "params": _jsonable(model.get_params()), "learned": learned,
+            "cv_results": _jsonable(getattr(model, "cv_results_", {}))}

@@ -101,6 +101,9 @@ class ContextModel(MouthModel):
         ``offset``, ``smoothing``, ``alpha`` grids and ``rmse`` (offset × smoothing × α) for
         the full and the phone-only fit.
     n_weights_ : int
+        K.
+    n_clips_ : int
+        Training clips fitted on.
     """
 
     kind = "context"
@@ -223,6 +226,7 @@ class ContextModel(MouthModel):
             self.phone_alpha_ = self.alpha_
             self.phone_coef_, self.phone_intercept_ = self.coef_, self.intercept_
         self.n_weights_ = int(self.coef_.shape[1])
+        self.n_clips_ = len(data)
         return self
 
     def _cv_table(self, data, offsets, smoothings, alphas, audio_cache, phone=True):
@@ -271,14 +275,14 @@ class ContextModel(MouthModel):
         """Arrays and values that :func:`lipsync.models.save_model` stores."""
         return {name: getattr(self, name) for name in (
             "offset_", "smoothing_", "alpha_", "phone_alpha_", "mean_", "scale_", "coef_", "intercept_",
-            "phone_coef_", "phone_intercept_", "cv_results_", "n_weights_")}
+            "phone_coef_", "phone_intercept_", "cv_results_", "n_weights_", "n_clips_")}
 
     def set_learned_state(self, state):
         for name, value in state.items():
             setattr(self, name, value)
         for name in ("offset_", "smoothing_", "alpha_", "phone_alpha_"):
             setattr(self, name, float(getattr(self, name)))
-        self.n_weights_ = int(self.n_weights_)
+        self.n_weights_, self.n_clips_ = int(self.n_weights_), int(self.n_clips_)
         self.cv_results_ = dict(self.cv_results_)
         return self
 

@@ -68,6 +68,8 @@ class EzzatModel(MouthModel):
         nothing was cross-validated.
     n_weights_ : int
         K.
+    n_clips_ : int
+        Training clips fitted on.
     """
 
     kind = "ezzat"
@@ -148,6 +150,7 @@ class EzzatModel(MouthModel):
             warnings.simplefilter("ignore")
             self.phoneme_model_ = self._phoneme_model(data, self.offset_)
         self.n_weights_ = int(self.phoneme_model_.means_.shape[1])
+        self.n_clips_ = len(data)
         return self
 
     def _cross_validate(self, data, lams, offsets):
@@ -176,7 +179,7 @@ class EzzatModel(MouthModel):
         """Arrays and values that :func:`lipsync.models.save_model` stores (see there)."""
         pm = self.phoneme_model_
         return {"lam_": self.lam_, "offset_": self.offset_, "cv_results_": self.cv_results_,
-                "n_weights_": self.n_weights_,
+                "n_weights_": self.n_weights_, "n_clips_": self.n_clips_,
                 "phoneme_means": pm.means_, "phoneme_variances": pm.variances_, "phoneme_counts": pm.counts_,
                 "phoneme_fallback": pm.fallback_}
 
@@ -190,4 +193,5 @@ class EzzatModel(MouthModel):
         self.phoneme_model_ = pm
         self.lam_, self.offset_ = float(state["lam_"]), float(state["offset_"])
         self.cv_results_, self.n_weights_ = dict(state["cv_results_"]), int(state["n_weights_"])
+        self.n_clips_ = int(state["n_clips_"])
         return self

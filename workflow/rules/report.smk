@@ -32,6 +32,9 @@ rule report:
         if config["preview"]["enabled"]
         else [],
         evaluation=expand(f"{RESULTS}/evaluation/{{character}}/evaluation.json", character=CHARACTERS),
+        evaluation_lines=expand(f"{RESULTS}/evaluation/{{character}}/lines.json", character=CHARACTERS)
+        if HELD_OUT_LINES
+        else [],
         player=player_bundle if EXPORT["gltf"] else [],
     output:
         report=f"{RESULTS}/report.html",
@@ -45,6 +48,7 @@ rule report:
         shown=REPORT_TRAJECTORIES,
         bench_dir=f"{RESULTS}/bench",
         training=config["training"]["sheet"],
+        model_kind=MODEL_KIND,
     benchmark:
         f"{RESULTS}/benchmarks/report.tsv"
     log:

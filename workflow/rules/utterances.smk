@@ -189,15 +189,14 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
     for _character in CHARACTERS:
 
         rule:
-            """A batch of utterances for one character: the weight trajectory (Eq. 2), the
+            """A batch of utterances for one character: the weight trajectory (the mouth model), the
             animated mesh as USD with the audio (nonlinear blend + Poisson solve), and the
             weight exports."""
             name:
                 f"animate_{_batch}__{batch_name(_character)}"
             input:
                 alignments=align_manifest(_batch),
-                model=f"{RESULTS}/model/{_character}/phonemes.json",
-                smoothing=f"{RESULTS}/model/{_character}/smoothing.json",
+                model=model_path(_character, MODEL_KIND),
                 sculpts=sculpts_manifest(_character),
                 rig=_rig_inputs(_character),
             output:
@@ -207,6 +206,8 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 ids=_ids,
                 character=CHARACTERS[_character] if _rig_inputs(_character) else None,
                 texts=[UTTERANCES[u].text or UTTERANCES[u].transcript or "" for u in _ids],
+                line_kinds=[UTTERANCES[u].kind for u in _ids],
+                tts_audio=config["model"]["tts_audio"],
                 synthesis=settings("synthesis"),
                 export=settings("export"),
             resources:

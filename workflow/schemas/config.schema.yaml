@@ -154,22 +154,98 @@ properties:
         exclusiveMinimum: 0
         default: 30
         description: output frame rate (frames per second)
-      lambda:
-        oneOf:
-          - type: number
+  model:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >-
+      the mouth models (lipsync.models). Both kinds are fitted on the training clips and
+      compared in the evaluation and the report; `kind` is the one that animates the lines.
+      Unset keys of `ezzat` and `context` take the library's defaults.
+    properties:
+      kind:
+        enum: [context, ezzat]
+        default: context
+        description: >-
+          "context" (phone context and audio, lipsync.models.context) or "ezzat" (the seed's
+          Gaussian phoneme model and Eq. 2 trajectory, lipsync.models.ezzat)
+      tts_audio:
+        type: boolean
+        default: true
+        description: >-
+          animate `text` lines (spoken by espeak-ng) from their synthetic audio too; false
+          gives them the context model's phone-only fit
+      ezzat:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          lam:
+            oneOf:
+              - type: number
+                minimum: 0
+              - const: auto
+            description: smoothness weight λ, or "auto" (cross-validated over training clips)
+          offset:
+            oneOf:
+              - type: number
+              - const: auto
+            description: lag of the mouth behind the sound in seconds, or "auto" (cross-validated)
+          order:
+            enum: [1, 2]
+            description: order of the difference operator W in the smoothness term
+          duration_weight:
+            type: number
             minimum: 0
-          - const: auto
-        default: auto
-        description: smoothness weight, or "auto" (cross-validated over training clips)
-      order:
-        enum: [1, 2]
-        default: 1
-        description: order of the difference operator W in the smoothness term
-      min_frames:
-        type: integer
-        minimum: 1
-        default: 10
-        description: phonemes with fewer training frames use their viseme class
+            description: α of the inverse-duration weighting D = (d_ref / d)^α (0 switches it off)
+          min_frames:
+            type: integer
+            minimum: 1
+            description: phonemes with fewer training frames use their viseme class
+      context:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          phone_window:
+            type: array
+            items: {type: number}
+            minItems: 2
+            maxItems: 2
+            description: seconds before (negative) and after a frame whose phones it reads
+          phone_step:
+            type: number
+            exclusiveMinimum: 0
+            description: seconds between the phone samples of the window
+          audio:
+            type: boolean
+            description: read the line's audio (lines without audio use the phone-only fit)
+          audio_window:
+            type: array
+            items: {type: number}
+            minItems: 2
+            maxItems: 2
+            description: seconds of audio features around a frame
+          audio_step:
+            type: number
+            exclusiveMinimum: 0
+          alpha:
+            oneOf:
+              - type: number
+                exclusiveMinimum: 0
+              - const: auto
+            description: ridge strength, or "auto" (cross-validated)
+          smoothing:
+            oneOf:
+              - type: number
+                minimum: 0
+              - const: auto
+            description: σ in seconds of the Gaussian smoothing of the output, or "auto"
+          offset:
+            oneOf:
+              - type: number
+              - const: auto
+            description: lag of the mouth behind the sound in seconds, or "auto" (cross-validated)
   evaluation:
     type: object
     additionalProperties: false
@@ -179,7 +255,10 @@ properties:
         type: integer
         minimum: 2
         default: 10
-        description: hold out every N-th training clip (sorted by id) for the evaluation
+        description: >-
+          hold out every N-th training clip (sorted by id): the models are fitted on the
+          others, so the evaluation (and the previews of held-out lines) never show a model
+          that saw the clip
   export:
     type: object
     additionalProperties: false

@@ -1,21 +1,16 @@
-"""Rule animate_<batch>__<character>: for each utterance of the batch, phone timings + phoneme
-model -> weight trajectory (Eq. 2) -> animated USD mesh with the audio, and the weight exports."""
+"""Rule animate_<batch>__<character>: for each utterance of the batch, phone timings and audio +
+mouth model -> weight trajectory -> animated USD mesh with the audio, and the weight exports."""
 
-import json
 import time
 
-import numpy as np
-
 from lipsync import __version__
-from lipsync.alignment import read_textgrid
-from lipsync.atomic import save_npz
 from lipsync.batches import read_manifest, write_manifest
 from lipsync.sculpts import load_sculpts, sculpts_path
 from lipsync.crossmap import build_meshik
-from lipsync.phonemes import PhonemeModel
+from lipsync.models import load_line, load_model
 from lipsync.provenance import file_hash
 from lipsync.runlog import logged
-from lipsync.synthesis import synthesize_trajectory
+from lipsync.trajectories import write_trajectory
 from lipsync.usd_export import write_animated_mesh
 from lipsync.weights_export import (sculpt_names, write_arkit_csv, write_live_link_face_csv, write_weights_csv,
                                     write_weights_json)
@@ -24,8 +19,7 @@ with logged(snakemake.log[0]) as log:
     inp, out, params = snakemake.input, snakemake.output, snakemake.params
     opts, export = params.synthesis, params.export
     alignments = read_manifest(inp.alignments)
-    model = PhonemeModel.load(inp.model)
-    lam = json.loads(open(inp.smoothing).read())["lambda"]
+    model = load_model(inp.model)
     fps = float(opts["fps"])
     sculpts_file = sculpts_path(inp.sculpts)
     sculpts = load_sculpts(sculpts_file)
@@ -39,10 +33,11 @@ with logged(snakemake.log[0]) as log:
 
         rig = load_rig(load_character(params.character))
     for k, utt in enumerate(params.ids):
-        alignment = read_textgrid(alignments[utt]["textgrid"])
-        weights = synthesize_trajectory(alignment, model, fps=fps, lam=lam, order=opts["order"], source=utt)
-        save_npz(out.trajectories[k], weights=weights, fps=np.asarray(fps), lam=np.asarray(lam),
-                 time=np.arange(len(weights)) / fps, duration=np.asarray(alignment.duration))
+        # text lines are spoken by the TTS voice: its audio is used only where model.tts_audio says so
+        use_audio = params.line_kinds[k] != "text" or params.tts_audio
+        line = load_line(utt, alignments[utt]["textgrid"], alignments[utt]["wav"] if use_audio else None)
+        weights = model.predict_frames(line, fps)
+        write_trajectory(out.trajectories[k], weights, fps, line.duration, model.kind)
         start = time.perf_counter()
         points = ik.blend(weights)
         blended = time.perf_counter()
@@ -74,8 +69,9 @@ with logged(snakemake.log[0]) as log:
             if "arkit_gltf" in out.keys():
                 write_arkit_glb(out.arkit_gltf[k], sculpts, rig, weights, fps, audio_path=alignments[utt]["wav"],
                                 audio_name=f"{utt}.wav", custom_data=meta)
-        log.info("%s: %d frames at %g fps, lambda %g, %d points; blend %.1f ms, USD write %.1f ms a frame",
-                 utt, len(weights), fps, lam, points.shape[1], 1e3 * (blended - start) / len(weights),
+        log.info("%s: %d frames at %g fps (%s model, %s), %d points; blend %.1f ms, USD write %.1f ms a frame",
+                 utt, len(weights), fps, model.kind, "with audio" if line.audio is not None else "phones only",
+                 points.shape[1], 1e3 * (blended - start) / len(weights),
                  1e3 * (written - blended) / len(weights))
     write_manifest(out.manifest, params.ids, {"usd": out.usd, "trajectory": out.trajectories,
                                               **({"gltf": out.gltf, "gltf_script": out.gltf_script}

@@ -3,13 +3,11 @@
 import json
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
-
 from lipsync.alignment import read_textgrid
 from lipsync.batches import read_manifest
 from lipsync.report import Trajectory, build_report
 from lipsync.runlog import logged
+from lipsync.trajectories import read_trajectory
 
 with logged(snakemake.log[0]):
     inp, par = snakemake.input, snakemake.params
@@ -23,8 +21,8 @@ with logged(snakemake.log[0]):
     paths = iter(inp.trajectories)
     for character in characters:
         for utt, textgrid in zip(par.shown, inp.textgrids):
-            data = np.load(next(paths))
-            trajectories.append(Trajectory(id=f"{character}: {utt}", weights=data["weights"], fps=float(data["fps"]),
+            weights, fps, _ = read_trajectory(next(paths))
+            trajectories.append(Trajectory(id=f"{character}: {utt}", weights=weights, fps=fps,
                                            phones=read_textgrid(textgrid).phones))
     # the batch manifests (per character, then per batch) list every USD file and preview; the
     # page only links them, so their digests are not checked (that would read every file of the run)
@@ -47,21 +45,22 @@ with logged(snakemake.log[0]):
             if gltf:
                 row["gltf"] = gltf[character, utt]
             rows.append(row)
-    evaluation = []
-    for character, path in per_character(inp.evaluation).items():
-        for method, metrics in json.loads(Path(path).read_text())["methods"].items():
-            evaluation.append({"character": character, "method": method, **metrics})
+    evaluation = {c: json.loads(Path(p).read_text()) for c, p in per_character(inp.evaluation).items()}
+    lines = {c: json.loads(Path(p).read_text()) for c, p in per_character(inp.evaluation_lines).items()}
     build_report(
         snakemake.output.report,
         title="lipsync run",
-        summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": len(utterances)},
+        summary={"training sheet": par.training, "characters": ", ".join(characters), "utterances": len(utterances),
+                 "mouth model": par.model_kind},
         contact_sheet=inp.contact_sheet,
         keyshape_metrics=json.loads(Path(inp.keyshape_metrics).read_text()),
         sculpt_sheets=per_character(inp.sculpt_sheets),
         crossmap_metrics={c: json.loads(Path(p).read_text()) for c, p in per_character(inp.crossmap_metrics).items()},
         phoneme_plot=inp.phoneme_plots[0],
         trajectories=trajectories,
-        evaluation=pd.DataFrame(evaluation),
+        models=evaluation,
+        model_lines=lines,
+        chosen_model=par.model_kind,
         bench=sorted(str(p) for p in Path(par.bench_dir).glob("*.json")),
         utterances=rows,
         player_script=inp.player[0] if inp.player else None,
