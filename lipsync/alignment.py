@@ -192,21 +192,19 @@ def frame_labels(alignment, times):
 
     Parameters
     ----------
-    alignment : Alignment
+    alignment : Alignment, or a sequence of (start_s, end_s, label)
     times : array_like, shape (n,)
         Times in seconds. A phone ``[start, end)`` contains ``start`` but not ``end``.
 
     Returns
     -------
     numpy.ndarray of str, shape (n,)
-        Phone labels; ``sil`` for times outside ``[0, duration)``.
+        Phone labels; ``sil`` outside every phone (:func:`lipsync.phone_features.phone_labels_at`,
+        the one place that gives a time its phone).
     """
-    times = np.asarray(times, dtype=float)
-    spans = alignment.phone_times
-    labels = np.append(alignment.phone_labels, SILENCE)
-    idx = np.searchsorted(spans[:, 0], times, side="right") - 1
-    inside = (idx >= 0) & (times < spans[np.clip(idx, 0, None), 1])
-    return labels[np.where(inside, idx, -1)]
+    from lipsync.phone_features import phone_labels_at
+
+    return phone_labels_at(getattr(alignment, "phones", alignment), times)
 
 
 # --------------------------------------------------------------------------------------

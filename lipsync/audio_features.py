@@ -7,7 +7,8 @@ do not say.
 
 Features (:func:`log_mel`): the power spectrogram of 16 kHz mono audio (25 ms Hann windows
 every 10 ms, :func:`librosa.feature.melspectrogram`), ``n_mels`` mel bands between 50 Hz and
-7.6 kHz, natural log, plus one band-summed log energy. Each band is then **normalised per
+7.6 kHz, natural log (floored 80 dB below the line's loudest band energy, so that silence is
+read the same at any level), plus one band-summed log energy. Each band is then **normalised per
 utterance**, to zero mean and unit variance over the frames of the line that carry speech
 (energy within 40 dB of the line's loudest frame, at least a tenth of the frames): a different recording level, microphone or
 voice shifts and scales every band of a line alike, and that is removed, so a line recorded
@@ -35,7 +36,8 @@ FMIN, FMAX = 50.0, 7600.0
 SPEECH_RANGE_DB = 40.0
 # Peak amplitude below which a line counts as silent (16-bit PCM rounds 1/32768 to zero).
 SILENT_PEAK = 1e-4
-_LOG_FLOOR = 1e-10
+# Power floor relative to the line's peak band power (-80 dB).
+_RELATIVE_FLOOR = 1e-8
 
 
 def log_mel(samples, sr=SR, n_mels=N_MELS, source=None):
@@ -85,8 +87,9 @@ def log_mel(samples, sr=SR, n_mels=N_MELS, source=None):
         y=x, sr=SR, n_fft=512, hop_length=int(HOP_S * SR), win_length=int(WIN_S * SR), window="hann",
         center=True, n_mels=int(n_mels), fmin=FMIN, fmax=FMAX, power=2.0,
     ).T
-    bands = np.log(power + _LOG_FLOOR)
-    energy = np.log(power.sum(axis=1) + _LOG_FLOOR)
+    floor = _RELATIVE_FLOOR * float(power.max())
+    bands = np.log(power + floor)
+    energy = np.log(power.sum(axis=1) + floor)
     feats = np.column_stack([bands, energy]).astype(float)
     speech = energy >= energy.max() - SPEECH_RANGE_DB * np.log(10.0) / 10.0
     if speech.sum() < max(2, len(speech) // 10):

@@ -238,32 +238,3 @@ def load_crossmap(path):
         rows = slice(data["offsets"][c], data["offsets"][c + 1])
         out[str(clip)] = {k: data[k][rows] for k in ("time", *FIELDS)}
     return out
-
-
-def fill_invalid(W, valid):
-    """Fill the rows of invalid frames by linear interpolation in time (edges held).
-
-    Parameters
-    ----------
-    W : (T, K) float
-    valid : (T,) bool
-        At least one True.
-
-    Returns
-    -------
-    (T, K) float
-        A copy; valid rows unchanged.
-    """
-    W = np.array(W, dtype=float)
-    t = np.arange(len(W))
-    if not valid.any():
-        raise InputError("no valid frame to interpolate from", "crossmap")
-    for k in range(W.shape[1]):
-        W[~valid, k] = np.interp(t[~valid], t[valid], W[valid, k])
-    return W
-
-
-def clip_fps(times):
-    """Frame rate of a clip from its frame times (s): the median frame step inverted."""
-    steps = np.diff(np.asarray(times, dtype=float))
-    return float(1.0 / np.median(steps))

@@ -1,4 +1,4 @@
-"""Trajectory synthesis (Eq. 2, after Ezzat, Geiger & Poggio 2002) and λ cross-validation.
+"""Trajectory synthesis (Eq. 2, after Ezzat, Geiger & Poggio 2002).
 
 Given timed phones ``[(start_s, end_s, phone), ...]`` and a fitted
 :class:`lipsync.phonemes.PhonemeModel`, the weight trajectory X (T, K) at ``fps`` minimises
@@ -38,9 +38,10 @@ With diagonal Σ the K weight dimensions decouple; each is a symmetric positive 
 banded system (bandwidth ``order``) with T unknowns. The K systems are stacked
 block-diagonally into one banded matrix of size K·T and solved in one
 ``scipy.linalg.solveh_banded`` call: time and memory O(K·T).
-"""
 
-import warnings
+The model that uses it, with λ and the offset cross-validated, is
+:class:`lipsync.models.ezzat.EzzatModel`.
+"""
 
 import numpy as np
 
@@ -48,7 +49,6 @@ from lipsync.arpabet import SILENCE
 from lipsync.errors import InputError
 
 DEFAULT_LAMBDA = 0.1
-DEFAULT_GRID = tuple(np.logspace(-4, 2, 13))
 # Gaps shorter than this (seconds) between phones are rounding, not silence.
 _GAP_TOLERANCE = 1e-6
 
@@ -113,28 +113,6 @@ def phone_intervals(phones, source=None):
 def n_frames_for(bounds, fps):
     """Frames whose time t/fps lies before the last phone's end: ceil(end · fps), at least 1."""
     return max(1, int(np.ceil(bounds[-1] * fps - 1e-9)))
-
-
-def frame_phones(phones, fps, n_frames=None, source=None):
-    """Phone label at each frame time t/fps (silence where no phone is given).
-
-    Parameters
-    ----------
-    phones : sequence of (start_s, end_s, label)
-    fps : float
-    n_frames : int, optional
-        Defaults to :func:`n_frames_for`; frames past the last phone are silence.
-
-    Returns
-    -------
-    list of str, (n_frames,)
-    """
-    bounds, labels = phone_intervals(phones, source)
-    n_frames = n_frames_for(bounds, fps) if n_frames is None else int(n_frames)
-    times = np.arange(n_frames) / float(fps)
-    seg = np.searchsorted(bounds, times, side="right") - 1
-    padded = labels + [SILENCE]
-    return [padded[i] for i in np.minimum(seg, len(labels))]
 
 
 def data_term(phones, model, fps=30.0, n_frames=None, duration_weight=0.5, ref_duration=0.1, source=None):
@@ -288,84 +266,3 @@ def synthesize_trajectory(phones, model, fps=30.0, lam=DEFAULT_LAMBDA, order=1, 
     precision, rhs = data_term(phones, model, fps, n_frames, duration_weight, ref_duration, source)
     X = solve_trajectory(precision, rhs, float(lam) * float(fps) ** (2 * order - 1), order)
     return normalize_rows(X) if sum_to_one else X
-
-
-def cross_validate_lambda(clips, model_factory, grid=DEFAULT_GRID, n_folds=5, **synth_kwargs):
-    """RMSE of synthesized against measured weights for each λ, k-fold by clip.
-
-    Parameters
-    ----------
-    clips : list of (phones, weights (T, K), fps)
-        Training clips: timed phones, the clip's per-frame weights (frame t at t/fps).
-    model_factory : callable
-        ``model_factory()`` returns an unfitted model with ``fit(weights, labels)``
-        (e.g. ``PhonemeModel``). Each fold fits one on the other clips' frames, labelled
-        by :func:`frame_phones`; fallback warnings inside folds are silenced.
-    grid : sequence of float
-        Candidate λ values.
-    n_folds : int
-        Folds (clip i is in fold i mod n_folds); at most the number of clips.
-    **synth_kwargs
-        ``order``, ``duration_weight``, ``ref_duration``, ``sum_to_one`` for
-        :func:`synthesize_trajectory`.
-
-    Returns
-    -------
-    grid : ndarray, (G,)
-    rmse : ndarray, (G,)
-        Root mean square error over all held-out frames and dimensions.
-
-    Raises
-    ------
-    InputError
-        Fewer than 2 clips, a bad clip (named by its index), or an empty/negative grid.
-    """
-    grid = np.asarray(grid, dtype=float)
-    if grid.ndim != 1 or grid.size == 0 or np.any(~(grid >= 0)):
-        raise InputError("lambda grid must be a non-empty list of values >= 0")
-    if len(clips) < 2:
-        raise InputError(f"cross-validation needs at least 2 clips, got {len(clips)}")
-    order = synth_kwargs.get("order", 1)
-    prepared = []
-    for n, clip in enumerate(clips):
-        try:
-            phones, weights, fps = clip
-        except (TypeError, ValueError):
-            raise InputError("clip is not a (phones, weights, fps) triple", f"clip {n}") from None
-        weights = np.asarray(weights, dtype=float)
-        if weights.ndim != 2 or weights.shape[0] == 0 or not np.all(np.isfinite(weights)):
-            raise InputError(f"weights must be a finite (T, K) array, got shape {weights.shape}", f"clip {n}")
-        labels = frame_phones(phones, fps, weights.shape[0], source=f"clip {n}")
-        prepared.append((phones, weights, float(fps), labels))
-    n_folds = max(2, min(int(n_folds), len(clips)))
-    sq_err, count = np.zeros(grid.size), 0
-    for fold in range(n_folds):
-        train = [c for i, c in enumerate(prepared) if i % n_folds != fold]
-        test = [(i, c) for i, c in enumerate(prepared) if i % n_folds == fold]
-        model = model_factory()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            model.fit(np.vstack([c[1] for c in train]), np.concatenate([c[3] for c in train]))
-        for i, (phones, weights, fps, _) in test:
-            precision, rhs = data_term(phones, model, fps, weights.shape[0],
-                                       synth_kwargs.get("duration_weight", 0.5),
-                                       synth_kwargs.get("ref_duration", 0.1), source=f"clip {i}")
-            for g, lam in enumerate(grid):
-                x = solve_trajectory(precision, rhs, lam * fps ** (2 * order - 1), order)
-                if synth_kwargs.get("sum_to_one", True):
-                    x = normalize_rows(x)
-                sq_err[g] += np.sum((x - weights) ** 2)
-            count += weights.size
-    return grid, np.sqrt(sq_err / count)
-
-
-def choose_lambda(clips, model_factory, grid=DEFAULT_GRID, n_folds=5, **synth_kwargs):
-    """The λ of ``grid`` with the lowest cross-validated RMSE (see :func:`cross_validate_lambda`).
-
-    Returns
-    -------
-    float
-        The best λ (the smallest one on ties).
-    """
-    grid, rmse = cross_validate_lambda(clips, model_factory, grid, n_folds, **synth_kwargs)
-    return float(grid[int(np.argmin(rmse))])

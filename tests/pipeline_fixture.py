@@ -29,8 +29,7 @@ CHARACTER = "actor"
 N_SENTENCES = 3
 GRID_CLIP = "bbaf2n"
 #: The rules with ``cache: True`` (the between-workflow output cache).
-CACHED_RULES = ("extract_frames", "align_phonemes", "keyshapes", "sculpt", "crossmap", "phoneme_model",
-                "choose_lambda", "evaluate")
+CACHED_RULES = ("extract_frames", "align_phonemes", "keyshapes", "sculpt", "crossmap", "train_model", "evaluate")
 #: Rules defined once per batch of utterances (``<kind>_<batch>[__<character>]``).
 BATCH_RULES = ("sources", "align_utterances", "animate", "preview")
 #: Rules defined once per batch of training clips (``<kind>_<batch>``).

@@ -47,7 +47,7 @@ def test_run_went_through_every_rule(pipeline_run):
            if re.match(r"^(local)?rule \w+:$", line.strip())}
     assert ran >= {"demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights", "sculpt",
                    "sculpt_request",
-                   "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "sources",
+                   "crossmap", "crossmap_table", "train_model", "phoneme_plot", "sources",
                    "align_utterances", "animate", "preview", "evaluate", "report"}
 
 
@@ -247,25 +247,22 @@ def test_crossmap_table(pipeline_run):
     assert_allclose(table[[f"w_{i}" for i in range(K)]].to_numpy(float), data["weights"], rtol=1e-7, atol=1e-9)
 
 
-def test_phoneme_model(pipeline_run):
-    from lipsync.phonemes import PhonemeModel
+def test_train_model(pipeline_run):
+    from lipsync.models import KINDS, load_model
 
     K = _keyshapes(pipeline_run).n_keyshapes_
     folder = pipeline_run.results / "model" / CHARACTER
-    model = PhonemeModel.load(folder / "phonemes.json")
-    assert model.means_.shape == (len(model.phones_), K)
-    assert (model.variances_ > 0).all()
-    assert "sil" in model.phones_ or "sil" in model.fallback_
+    held_out = json.loads((pipeline_run.results / "evaluation" / CHARACTER / "evaluation.json").read_text())[
+        "held_out_clips"]
+    for kind in KINDS:
+        model = load_model(folder / f"{kind}.npz")
+        assert model.kind == kind and model.n_weights_ == K
+        # fitted on the training clips only: the held-out one never reached fit
+        assert model.n_clips_ == len(pipeline_run.clips) - len(held_out) == 2
+    ezzat = load_model(folder / "ezzat.npz")
+    assert ezzat.lam_ in ezzat.cv_results_["lam"] and ezzat.offset_ in ezzat.cv_results_["offset"]
+    assert np.isfinite(ezzat.cv_results_["rmse"]).all()
     _png_ok(folder / "phonemes.png")
-
-
-def test_choose_lambda(pipeline_run):
-    doc = json.loads((pipeline_run.results / "model" / CHARACTER / "smoothing.json").read_text())
-    assert doc["lambda"] >= 0 and doc["source"] == "cross-validation"
-    assert doc["clips"] == len(pipeline_run.clips)
-    assert len(doc["grid"]) == len(doc["rmse"]) >= 2
-    assert doc["lambda"] in doc["grid"]
-    assert np.all(np.isfinite(doc["rmse"]))
 
 
 def test_align_utterances(pipeline_run):
@@ -293,14 +290,13 @@ def test_animate_trajectories(pipeline_run):
     from lipsync.alignment import read_textgrid
 
     K = _keyshapes(pipeline_run).n_keyshapes_
-    lam = json.loads((pipeline_run.results / "model" / CHARACTER / "smoothing.json").read_text())["lambda"]
     for utt in pipeline_run.utterances:
         traj = _trajectory(pipeline_run, utt)
         W = traj["weights"]
         duration = read_textgrid(pipeline_run.results / "utterances" / f"{utt}.TextGrid").duration
         assert W.ndim == 2 and W.shape[1] == K
         assert abs(len(W) - duration * FPS) <= 1
-        assert float(traj["fps"]) == FPS and float(traj["lam"]) == lam
+        assert float(traj["fps"]) == FPS and str(traj["model"]) == "context"
         assert_allclose(traj["time"], np.arange(len(W)) / FPS)
         assert np.isfinite(W).all()
 
@@ -380,17 +376,47 @@ def test_preview_beside_the_real_video(pipeline_run, grid_dir):
 
 
 def test_evaluate(pipeline_run):
-    from lipsync.evaluation import METHODS
+    from lipsync.evaluation import BASELINES, METRICS
 
     folder = pipeline_run.results / "evaluation" / CHARACTER
     doc = json.loads((folder / "evaluation.json").read_text())
     assert doc["character"] == CHARACTER
-    assert doc["held_out_clips"] == [pipeline_run.clips[0]] and doc["train_clips"] == 2
-    assert doc["lambda"] >= 0
-    assert {"synthesis", "closed", "step", "linear"} <= set(doc["methods"]) <= set(METHODS)
+    assert doc["held_out_clips"] == [pipeline_run.clips[0]]
+    assert list(doc["methods"]) == ["context", "ezzat", *BASELINES]
     for method, row in doc["methods"].items():
-        assert any(v is not None for v in row.values()), method
+        assert set(METRICS) <= set(row) and any(v is not None for v in row.values()), method
+    assert doc["models"]["context"]["learned"]["n_clips_"] == 2
+    assert doc["example"]["clip"] == pipeline_run.clips[0]
     assert (folder / "evaluation.md").read_text().count("|") > 10
+
+
+def test_evaluate_lines_scores_the_animated_held_out_clip(pipeline_run, tmp_path):
+    """A held-out clip animated as a line (its own audio and transcript) is scored against its video."""
+    import shutil
+
+    import yaml
+
+    from pipeline_fixture import run_pipeline
+
+    run = pipeline_run
+    work = tmp_path / "work"
+    shutil.copytree(run.work, work, symlinks=True)
+    clip = run.clips[0]                                   # the held-out clip (hold_out_every: 3)
+    transcript = (run.results / "demo" / "transcripts" / f"{clip}.txt").read_text().strip()
+    sheet = work / "utterances.tsv"
+    sheet.write_text(run.utterance_sheet.read_text()
+                     + f"{clip}\t\t{work / 'results' / 'demo' / 'video' / f'{clip}.mp4'}\t{transcript}\t\n")
+    config = yaml.safe_load(run.config.read_text())
+    config["utterances"]["sheet"] = str(sheet)
+    (work / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    target = f"results/evaluation/{CHARACTER}/lines.json"
+    proc = run_pipeline(run.src, work, target, config_file=work / "config.yaml", cache_dir=run.cache)
+    assert "evaluate_lines" in proc.stdout
+    doc = json.loads((work / target).read_text())
+    assert doc["lines"] == [clip] and list(doc["methods"]) == ["context (workflow)", "measured"]
+    row = doc["methods"]["context (workflow)"]
+    assert row["weight_rmse"] > 0 and -1 <= row["opening_corr"] <= 1
+    assert doc["methods"]["measured"]["weight_rmse"] == 0
 
 
 def test_report(pipeline_run):

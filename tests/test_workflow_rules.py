@@ -57,7 +57,7 @@ from pipeline_fixture import job_counts, pipeline_run, run_pipeline  # noqa: F40
 
 #: Every kind of rule of the workflow, in the order of the pipeline.
 RULES = ("demo_corpus", "extract_frames", "align_phonemes", "keyshapes", "fit_weights", "sculpt", "sculpt_request",
-         "crossmap", "crossmap_table", "phoneme_model", "choose_lambda", "evaluate", "sources", "align_utterances",
+         "crossmap", "crossmap_table", "train_model", "phoneme_plot", "evaluate", "sources", "align_utterances",
          "animate", "preview", "report")
 #: Jobs run at once (2 cores; most rules run one thread, a few use both).
 PARALLEL = 2

@@ -2,12 +2,12 @@
 
 Two implementations of one interface (:class:`lipsync.models.base.MouthModel`):
 
-``ezzat``
-    The seed's method: a Gaussian per phoneme and Eq. 2's smooth trajectory
-    (:class:`lipsync.models.ezzat.EzzatModel`).
 ``context``
     Ridge regression on a window of phone context and the line's audio
     (:class:`lipsync.models.context.ContextModel`).
+``ezzat``
+    The seed's method: a Gaussian per phoneme and Eq. 2's smooth trajectory
+    (:class:`lipsync.models.ezzat.EzzatModel`).
 
 :func:`make_model` builds one from the config's ``model`` section; :func:`save_model` and
 :func:`load_model` are the one owner of the learned file.
@@ -31,7 +31,7 @@ __all__ = ["KINDS", "Line", "MouthModel", "ContextModel", "EzzatModel", "describ
            "load_model", "make_model", "normalize_weights", "save_model"]
 
 #: Model kinds by name.
-KINDS = {"ezzat": EzzatModel, "context": ContextModel}
+KINDS = {"context": ContextModel, "ezzat": EzzatModel}
 FORMAT = "lipsync.mouth_model/1"
 
 
