@@ -202,7 +202,8 @@ def test_context_audio_at_another_rate_is_resampled(training, fitted):
     low = Line(line.id, line.phones, resample(line.audio, SR, 8000).astype(np.float32), 8000)
     times = np.arange(50) / 25
     a, b = fitted["context"].predict(line, times), fitted["context"].predict(low, times)
-    assert np.abs(a - b).max() < 0.1                     # the tone lies below 4 kHz: nearly the same
+    # the tone lies below 4 kHz: nearly the same mouth (the noise above 4 kHz is gone at 8 kHz)
+    assert np.abs(a - b).mean() < 0.02 and np.abs(a - b).max() < 0.2
 
 
 def test_context_silent_audio_is_refused(training, fitted):

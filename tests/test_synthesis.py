@@ -1,4 +1,4 @@
-"""Tests of trajectory synthesis (Eq. 2) and λ cross-validation."""
+"""Tests of trajectory synthesis (Eq. 2), and of λ chosen by the ezzat model's cross-validation."""
 
 import warnings
 
@@ -8,15 +8,9 @@ from numpy.testing import assert_allclose
 
 from lipsync.arpabet import PHONES
 from lipsync.errors import InputError
+from lipsync.phone_features import phone_labels_at
 from lipsync.phonemes import PhonemeModel
-from lipsync.synthesis import (
-    choose_lambda,
-    cross_validate_lambda,
-    data_term,
-    frame_phones,
-    smoothness_bands,
-    synthesize_trajectory,
-)
+from lipsync.synthesis import data_term, smoothness_bands, synthesize_trajectory
 
 
 def raw_trajectory(*args, **kwargs):
@@ -106,7 +100,7 @@ def test_lambda_zero_gives_frame_means():
     labels = rng.choice(PHONES, size=frames.size)
     phones = list(zip(edges[:-1], edges[1:], labels))
     x = raw_trajectory(phones, model, fps=fps, lam=0.0)
-    expected, _ = model.mean_var(frame_phones(phones, fps, x.shape[0]))
+    expected, _ = model.mean_var(phone_labels_at(phones, np.arange(x.shape[0]) / fps))
     assert_allclose(x, expected, rtol=1e-12, atol=1e-12)
     assert_allclose(raw_trajectory(phones, model, fps=fps, lam=1e-12), expected, atol=1e-6)
 
@@ -199,47 +193,42 @@ def test_size_linear_in_length():
     assert_allclose(x[:n], xh[:n], atol=1e-8)
 
 
-def test_frame_phones_fills_gaps_with_silence():
-    phones = [(0.1, 0.2, "p"), (0.3, 0.4, "aa")]
-    assert frame_phones(phones, fps=10, n_frames=6) == ["sil", "p", "sil", "aa", "sil", "sil"]
-
-
 def _synthetic_clips(lam_true, n_clips=12, seed=16):
+    """Lines and targets whose weights are Eq. 2 trajectories with λ = ``lam_true``, plus noise."""
+    from lipsync.models import Line
+
     rng = np.random.default_rng(seed)
     truth = _model(seed=seed, k=2)
-    clips = []
-    for _ in range(n_clips):
+    lines, targets = [], []
+    for i in range(n_clips):
         phones = _random_phones(rng, 3.0, lo=0.05, hi=0.2)
         x = raw_trajectory(phones, truth, fps=25, lam=lam_true)
-        clips.append((phones, x + 0.01 * rng.normal(size=x.shape), 25.0))
-    return clips
+        lines.append(Line(f"clip{i}", tuple(phones)))
+        targets.append((np.arange(len(x)) / 25.0, x + 0.01 * rng.normal(size=x.shape)))
+    return lines, targets
 
 
-def test_choose_lambda_recovers_generating_lambda():
-    grid = np.logspace(-4, 0, 9)
-    clips = _synthetic_clips(lam_true=grid[4])
-    factory = lambda: PhonemeModel(min_frames=3)  # noqa: E731
-    best = choose_lambda(clips, factory, grid=grid, n_folds=4)
-    assert grid[3] <= best <= grid[5]
-    g, rmse = cross_validate_lambda(clips, factory, grid=grid, n_folds=4)
-    assert rmse.shape == grid.shape and np.argmin(rmse) == list(grid).index(best)
+def test_ezzat_cross_validation_recovers_the_generating_lambda():
+    from lipsync.models import EzzatModel
+
+    grid = tuple(np.logspace(-4, 0, 9))
+    lines, targets = _synthetic_clips(lam_true=grid[4])
+    model = EzzatModel(offset=0.0, min_frames=3, lam_grid=grid, n_folds=4).fit(lines, targets)
+    assert grid[3] <= model.lam_ <= grid[5]
+    rmse = np.asarray(model.cv_results_["rmse"])[0]
+    assert rmse.shape == (len(grid),) and np.argmin(rmse) == list(grid).index(model.lam_)
     assert rmse[0] > rmse.min() and rmse[-1] > rmse.min()
 
 
-def test_choose_lambda_needs_two_clips():
-    with pytest.raises(InputError, match="at least 2 clips"):
-        choose_lambda(_synthetic_clips(0.01, n_clips=1), PhonemeModel)
+def test_ezzat_with_given_lambda_and_no_offset_is_eq2():
+    """The seed's model computes exactly synthesize_trajectory of its phoneme model."""
+    from lipsync.models import EzzatModel
 
-
-def test_choose_lambda_bad_grid():
-    with pytest.raises(InputError, match="grid"):
-        choose_lambda(_synthetic_clips(0.01, n_clips=2), PhonemeModel, grid=[-1.0])
-
-
-def test_choose_lambda_bad_clip():
-    clips = _synthetic_clips(0.01, n_clips=2) + [([(0, 1, "aa")], np.zeros(5), 25.0)]
-    with pytest.raises(InputError, match="clip 2"):
-        choose_lambda(clips, PhonemeModel)
+    lines, targets = _synthetic_clips(lam_true=0.01, n_clips=4)
+    model = EzzatModel(lam=0.02, offset=0.0, min_frames=3).fit(lines, targets)
+    assert model.cv_results_ == {}
+    expected = synthesize_trajectory(lines[0].phones, model.phoneme_model_, fps=30.0, lam=0.02, n_frames=90)
+    assert_allclose(model.predict_frames(lines[0], 30.0, n_frames=90), expected, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -103,7 +103,7 @@ class EzzatModel(MouthModel):
         from lipsync.synthesis import data_term, normalize_rows, solve_trajectory
 
         fps = _solve_rate(times)
-        n = max(1, int(np.ceil(max(float(np.max(times, initial=0.0)), 0.0) * fps + 1e-6)) + 1)
+        n = int(np.floor(max(float(np.max(times, initial=0.0)), 0.0) * fps + 1e-6)) + 1
         precision, rhs = data_term(line.phones, phoneme_model, fps, n, self.duration_weight, self.ref_duration,
                                    source=line.id)
         return [resample_trajectory(normalize_rows(solve_trajectory(precision, rhs, lam * fps ** (2 * self.order - 1),
