@@ -6,8 +6,9 @@ opens and whether the lips are closed (silence inside a word), which the phone l
 do not say.
 
 Features (:func:`log_mel`): the power spectrogram of 16 kHz mono audio (25 ms Hann windows
-every 10 ms, :func:`librosa.feature.melspectrogram`), ``n_mels`` mel bands between 50 Hz and
-7.6 kHz, natural log (floored 80 dB below the line's loudest band energy, so that silence is
+every 10 ms, :func:`librosa.stft`) through :func:`librosa.filters.mel`'s filter bank
+(``n_mels`` triangular mel bands between 50 Hz and
+7.6 kHz, Slaney-normalised), natural log (floored 80 dB below the line's loudest band energy, so that silence is
 read the same at any level), plus one band-summed log energy. Each band is then **normalised per
 utterance**, to zero mean and unit variance over the frames of the line that carry speech
 (energy within 40 dB of the line's loudest frame, at least a tenth of the frames): a different recording level, microphone or
@@ -22,6 +23,8 @@ one that is mostly speech.
 Audio at another sample rate is resampled to 16 kHz by :func:`lipsync.audio.resample`
 before the analysis. All-silent or empty audio is refused: it has no speech to read.
 """
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -38,6 +41,14 @@ SPEECH_RANGE_DB = 40.0
 SILENT_PEAK = 1e-4
 # Power floor relative to the line's peak band power (-80 dB).
 _RELATIVE_FLOOR = 1e-8
+_N_FFT = 512
+
+
+@lru_cache(maxsize=4)
+def _mel_basis(n_mels):
+    import librosa
+
+    return librosa.filters.mel(sr=SR, n_fft=_N_FFT, n_mels=int(n_mels), fmin=FMIN, fmax=FMAX)
 
 
 def log_mel(samples, sr=SR, n_mels=N_MELS, source=None):
@@ -83,10 +94,9 @@ def log_mel(samples, sr=SR, n_mels=N_MELS, source=None):
     if np.abs(x).max() < SILENT_PEAK:
         raise InputError("audio is silent (no sample above -80 dB full scale): nothing to read the mouth from",
                          source)
-    power = librosa.feature.melspectrogram(
-        y=x, sr=SR, n_fft=512, hop_length=int(HOP_S * SR), win_length=int(WIN_S * SR), window="hann",
-        center=True, n_mels=int(n_mels), fmin=FMIN, fmax=FMAX, power=2.0,
-    ).T
+    spectrum = librosa.stft(x, n_fft=_N_FFT, hop_length=int(HOP_S * SR), win_length=int(WIN_S * SR),
+                            window="hann", center=True)
+    power = (_mel_basis(n_mels) @ (spectrum.real**2 + spectrum.imag**2)).T.astype(float)
     floor = _RELATIVE_FLOOR * float(power.max())
     bands = np.log(power + floor)
     energy = np.log(power.sum(axis=1) + floor)

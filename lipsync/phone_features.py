@@ -55,6 +55,28 @@ def phonetic_table():
     return tuple(header[1:]), table
 
 
+def _table(phones):
+    """(starts, ends, phone indices) of the phones of positive length."""
+    items = [(float(s), float(e), _INDEX[normalize_phone(str(p))]) for s, e, p in getattr(phones, "phones", phones)]
+    items = [it for it in items if it[1] > it[0]]
+    return (np.array([it[0] for it in items]), np.array([it[1] for it in items]),
+            np.array([it[2] for it in items], dtype=int))
+
+
+def _at(table, times):
+    starts, ends, labels = table
+    if not len(starts):
+        n = len(times)
+        return np.full(n, _INDEX[SILENCE]), np.zeros(n), np.zeros(n)
+    k = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(starts) - 1)
+    inside = (times >= starts[k]) & (times < ends[k])
+    length = ends[k] - starts[k]
+    index = np.where(inside, labels[k], _INDEX[SILENCE])
+    position = np.where(inside, (times - starts[k]) / length, 0.0)
+    duration = np.where(inside, length, 0.0)
+    return index, position, duration
+
+
 def phones_at(phones, times):
     """The phone sounding at each time, its index and where the time lies inside it.
 
@@ -74,22 +96,7 @@ def phones_at(phones, times):
     duration : ndarray, (T,)
         The phone's length in seconds, 0 in uncovered silence.
     """
-    times = np.asarray(times, dtype=float)
-    items = [(float(s), float(e), normalize_phone(str(p))) for s, e, p in getattr(phones, "phones", phones)]
-    items = [it for it in items if it[1] > it[0]]
-    if not items:
-        n = len(times)
-        return np.full(n, _INDEX[SILENCE]), np.zeros(n), np.zeros(n)
-    starts = np.array([s for s, _, _ in items])
-    ends = np.array([e for _, e, _ in items])
-    labels = np.array([_INDEX[p] for _, _, p in items])
-    k = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(items) - 1)
-    inside = (times >= starts[k]) & (times < ends[k])
-    length = ends[k] - starts[k]
-    index = np.where(inside, labels[k], _INDEX[SILENCE])
-    position = np.where(inside, (times - starts[k]) / length, 0.0)
-    duration = np.where(inside, length, 0.0)
-    return index, position, duration
+    return _at(_table(phones), np.asarray(times, dtype=float))
 
 
 def phone_labels_at(phones, times):
@@ -115,13 +122,14 @@ def phone_context(phones, times, offsets):
         position, position², duration of the phone at t.
     """
     times = np.asarray(times, dtype=float)
-    _, table = phonetic_table()
+    _, features = phonetic_table()
     eye = np.eye(len(PHONES))
+    table = _table(phones)
     blocks = []
     for o in np.asarray(offsets, dtype=float):
-        index = phones_at(phones, times + o)[0]
-        blocks += [eye[index], table[index]]
-    _, position, duration = phones_at(phones, times)
+        index = _at(table, times + o)[0]
+        blocks += [eye[index], features[index]]
+    _, position, duration = _at(table, times)
     blocks.append(np.column_stack([position, position**2, np.minimum(duration, MAX_DURATION)]))
     return np.hstack(blocks)
 

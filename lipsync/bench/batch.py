@@ -6,11 +6,11 @@
    transcript, forced alignment; each of the 200 clips several times under new ids), half
    GRID sentences as text alone (speech made by espeak-ng).
 2. Runs the workflow's training targets for the default character on the default
-   (demo) training set: the phoneme model and smoothing weight. They come from the
+   (demo) training set: the mouth model that animates (``model.kind``). It comes from the
    between-workflow cache when the default run has been made before; the time is reported.
-3. Times the batch run itself, "after the model exists": alignment, synthesis, USD
-   export and weight exports of every utterance (previews off), on all cores. Reports
-   the wall time, utterances per second and the number of jobs.
+3. Times the batch run itself, "after the model exists": alignment, the mouth model's
+   trajectory, USD export and weight exports of every utterance (previews off), on all
+   cores. Reports the wall time, utterances per second and the number of jobs.
 4. Times DAG building (``snakemake -n``) for a sheet of ``--dag`` text lines, previews on.
 
 The work folder is temporary unless ``--keep DIR`` is given. Needs the GRID s1 folder
@@ -76,6 +76,13 @@ def _default_batch_size():
     return schema["properties"]["utterances"]["properties"]["batch_size"]["default"]
 
 
+def _default_model_kind():
+    import yaml
+
+    schema = yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    return schema["properties"]["model"]["properties"]["kind"]["default"]
+
+
 def _config(path, sheet, preview, batch_size):
     text = f"utterances: {{sheet: '{sheet}'" + (f", batch_size: {batch_size}" if batch_size else "") + "}\n"
     text += f"preview: {{enabled: {'true' if preview else 'false'}}}\n"
@@ -98,8 +105,8 @@ def main(argv=None):
         sheet, config = work / "utterances.tsv", work / "config.yaml"
         write_sheet(sheet, args.utterances, args.data)
         _config(config, sheet, preview=False, batch_size=args.batch_size)
-        model = [f"results/model/{CHARACTER}/phonemes.json", f"results/model/{CHARACTER}/smoothing.json"]
-        train_s, _ = _snakemake(work, *model, config=config, cores=args.cores)
+        kind = _default_model_kind()
+        train_s, _ = _snakemake(work, f"results/model/{CHARACTER}/{kind}.npz", config=config, cores=args.cores)
 
         from lipsync.sheets import read_utterance_sheet
 
@@ -118,7 +125,8 @@ def main(argv=None):
             "batch_wall_s": batch_s,
             "utterances_per_s": len(ids) / batch_s,
             "jobs": _jobs(out),
-            "steps": "alignment (or TTS), synthesis, USD export (.usdc, blendshapes), weight CSV/JSON",
+            "model": kind,
+            "steps": "alignment (or TTS), mouth model, USD export (.usdc, blendshapes), glTF, weight CSV/JSON",
             "goal_utterances_per_s": 5.0,
             "load_average_before": load_before,
             "usd_bytes_total": sum(p.stat().st_size for p in (work / "results" / "usd" / CHARACTER).glob("*.usdc")),

@@ -15,7 +15,13 @@ metric names as the report, and the character's lip error where its sculpts have
 landmarks.
 
 Per character it records the table, each model's learned values and the CPU seconds of its
-fit and of predicting the held-out clips. Writes ``results/bench/quality.json`` (through
+fit and of predicting the held-out clips.
+
+``--text`` also measures the path of ``text`` lines (:func:`text_path`): each held-out clip's
+transcript is spoken by espeak-ng as the workflow speaks a text line, the TTS line's time is
+mapped onto the clip's by their word boundaries (piecewise linear), and the context model is
+scored on the clip with the TTS audio and with its phone-only fit (``model.tts_audio``), beside
+ezzat. Writes ``results/bench/quality.json`` (through
 ``python -m lipsync.bench``) and the tables to ``results/bench/quality.md``. Without a
 finished run in ``DIR`` it stops and says which files are missing and how to make them.
 """
@@ -37,7 +43,57 @@ def _config_models(path):
     return doc.get("model", {}) or {}, (doc.get("evaluation", {}) or {}).get("hold_out_every", 10)
 
 
-def _character(results, character, every, settings):
+def _warp(tts_words, clip_words):
+    """Clip time -> TTS time anchors from the two lines' word boundaries (same words, in order)."""
+    import numpy as np
+
+    clip = [(s, e) for s, e, w in clip_words if w.lower() not in ("sil", "sp")]
+    tts = [(s, e) for s, e, _ in tts_words]
+    if len(clip) != len(tts) or not clip:
+        return None
+    x = np.array([t for pair in clip for t in pair])
+    y = np.array([t for pair in tts for t in pair])
+    keep = np.concatenate([[True], np.diff(x) > 1e-6])
+    return x[keep], y[keep]
+
+
+def text_path(clips, models, words, keyshape_canonical, neutral_index, voice="en-us"):
+    """Held-out clips spoken as text lines (module docstring): ``{method: metrics}``.
+
+    Parameters
+    ----------
+    clips : sequence of lipsync.evaluation.EvalClip
+    models : dict
+        Kind -> fitted model.
+    words : dict
+        Clip id -> the clip's word intervals (its transcript, timed on its audio).
+    """
+    import numpy as np
+
+    from lipsync.evaluation import EvalClip, score, table_json
+    from lipsync.models import Line
+    from lipsync.tts import speak
+
+    kept, predicted = [], {"context (TTS audio)": [], "context (phones only)": [], "ezzat": []}
+    for clip in clips:
+        text = " ".join(w for _, _, w in words[clip.clip] if w.lower() not in ("sil", "sp"))
+        speech = speak(text, voice=voice, source=clip.clip)
+        warp = _warp(speech.words, words[clip.clip])
+        if warp is None:
+            continue
+        line = Line(clip.clip, tuple(speech.phones), np.asarray(speech.samples, np.float32), speech.sample_rate)
+        times = np.interp(clip.times, *warp)
+        kept.append(EvalClip(clip.clip, line, times, clip.weights, clip.canonical, clip.interocular))
+        predicted["context (TTS audio)"].append(models["context"].predict(line, times))
+        predicted["context (phones only)"].append(models["context"].predict(Line(line.id, line.phones), times))
+        predicted["ezzat"].append(models["ezzat"].predict(line, times))
+    if not kept:
+        return {"clips": 0}
+    table = score(kept, predicted, keyshape_canonical, neutral_index)
+    return {"clips": len(kept), "methods": table_json(table)}
+
+
+def _character(results, character, every, settings, text=False):
     import numpy as np
 
     from lipsync.crossmap import build_meshik, load_crossmap
@@ -75,6 +131,11 @@ def _character(results, character, every, settings):
                  "mm_per_unit": float(sculpts["meters_per_unit"]) * 1000.0}
     result = evaluate(clips, models, keyshapes.canonical_, keyshapes.neutral_index_, **extra)
     result.pop("example")
+    if text:
+        from lipsync.alignment import read_textgrid
+
+        words = {c.clip: read_textgrid(textgrids[c.clip]).words for c in clips}
+        result["text_path"] = text_path(clips, models, words, keyshapes.canonical_, keyshapes.neutral_index_)
     result["n_train"], result["n_held_out"] = len(lines), len(clips)
     result["timing"] = timing
     frames_total = int(sum(np.isfinite(w).all(axis=1).sum() for _, w in targets))
@@ -88,6 +149,7 @@ def main(argv=None):
     parser.add_argument("--character", nargs="*", default=None,
                         help="characters to evaluate (default: every cross-mapped one)")
     parser.add_argument("--every", type=int, default=None, help="hold out clip i when i %% every == 0")
+    parser.add_argument("--text", action="store_true", help="also score held-out clips spoken as text lines")
     parser.add_argument("--config", type=Path, default=Path(__file__).resolve().parents[2] / "config.yaml",
                         help="YAML whose model section sets the models (default: the project's config.yaml)")
     args = parser.parse_args(argv)
@@ -108,7 +170,7 @@ def main(argv=None):
            "model_settings": settings, "characters": {}}
     markdown = []
     for character in characters:
-        out["characters"][character] = doc = _character(args.results, character, every, settings)
+        out["characters"][character] = doc = _character(args.results, character, every, settings, args.text)
         markdown.append(f"## {character} ({doc['n_held_out']} held-out clips)\n\n{doc['markdown']}")
     out["seconds"] = time.perf_counter() - t_start
     from lipsync.atomic import write_text

@@ -1,4 +1,4 @@
-"""Benchmark: trajectory synthesis speed and text-to-speech speed.
+"""Benchmark: trajectory synthesis speed, the mouth models' speed, and text-to-speech speed.
 
 ``python -m lipsync.bench synthesis [--repeats N] [--short N] [--no-tts]`` measures
 
@@ -6,6 +6,9 @@
   30 fps (random phone sequence with durations drawn from 40-200 ms, K = 20 dims), first
   and second order;
 - frames/s over 1,000 short (3 s) utterances synthesized one after the other in one process;
+- for each mouth model kind (:mod:`lipsync.models`, default settings, fitted on 20 random
+  3 s clips with noise audio, K = 20), the prediction time of a 6 s and a 60 s line at 30 fps
+  and their ratio (10 for a time linear in the line's length);
 - seconds of :func:`lipsync.tts.speak` per second of synthesized speech.
 
 The phoneme model is fitted on random weights (20 frames per phone): the solve does not
@@ -75,6 +78,8 @@ def main(argv=None):
     result["short_3s"] = {"utterances": args.short, "frames": frames, "seconds": t,
                           "frames_per_s": frames / t, "ms_per_utterance": 1000 * t / max(args.short, 1)}
 
+    result["models"] = _models(rng, k, fps, args.repeats)
+
     if not args.no_tts:
         from lipsync.tts import speak
 
@@ -84,3 +89,28 @@ def main(argv=None):
         result["tts"] = {"speech_seconds": audio_s, "seconds": t, "seconds_per_speech_second": t / audio_s,
                          "phones": len(speech.phones)}
     return result
+
+
+def _models(rng, k, fps, repeats):
+    from lipsync.arpabet import PHONES
+    from lipsync.models import KINDS, Line, make_model
+
+    sr = 16000
+
+    def line(i, duration):
+        audio = (0.1 * rng.standard_normal(int(duration * sr))).astype(np.float32)
+        return Line(f"line{i}", tuple(random_phones(rng, duration, PHONES)), audio, sr)
+
+    lines = [line(i, 3.0) for i in range(20)]
+    targets = [(np.arange(75) / 25.0, rng.dirichlet(np.ones(k), 75)) for _ in lines]
+    six, sixty = line(100, 6.0), line(101, 60.0)
+    out = {}
+    for kind in KINDS:
+        t0 = time.process_time()
+        model = make_model(kind).fit(lines, targets)
+        fit_cpu = time.process_time() - t0
+        t6 = _median_time(lambda: model.predict_frames(six, fps), repeats)
+        t60 = _median_time(lambda: model.predict_frames(sixty, fps), repeats)
+        out[kind] = {"fit_cpu_s_20_clips": fit_cpu, "predict_6s_ms": 1e3 * t6, "predict_60s_ms": 1e3 * t60,
+                     "ratio_60s_to_6s": t60 / t6, "frames_per_s_60s": 60.0 * fps / t60}
+    return out

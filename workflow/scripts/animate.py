@@ -3,6 +3,8 @@ mouth model -> weight trajectory -> animated USD mesh with the audio, and the we
 
 import time
 
+from threadpoolctl import threadpool_limits
+
 from lipsync import __version__
 from lipsync.batches import read_manifest, write_manifest
 from lipsync.sculpts import load_sculpts, sculpts_path
@@ -14,6 +16,9 @@ from lipsync.trajectories import write_trajectory
 from lipsync.usd_export import write_animated_mesh
 from lipsync.weights_export import (sculpt_names, write_arkit_csv, write_live_link_face_csv, write_weights_csv,
                                     write_weights_json)
+
+# the per-line products are small: BLAS threads beyond the job's own only contend with the other jobs
+threadpool_limits(snakemake.threads, user_api="blas")
 
 with logged(snakemake.log[0]) as log:
     inp, out, params = snakemake.input, snakemake.output, snakemake.params
