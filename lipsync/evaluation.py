@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lipsync.errors import InputError
+from lipsync.trajectories import resample_trajectory
 
 BASELINES = ("linear", "step", "closed", "measured")
 METRICS = ("weight_rmse", "lve_mm2", "landmark_error", "opening_corr", "bilabial_closure", "smoothness")
@@ -144,28 +145,6 @@ def baseline_linear(phones, phoneme_model, times):
     means, _ = phoneme_model.mean_var(labels)
     centres = 0.5 * (bounds[:-1] + bounds[1:])
     return np.stack([np.interp(times, centres, means[:, k]) for k in range(means.shape[1])], axis=1)
-
-
-def resample_trajectory(trajectory, fps, times):
-    """Values of a trajectory sampled at t / fps, read at other times (linear interpolation).
-
-    Parameters
-    ----------
-    trajectory : ndarray, (T, K)
-    fps : float
-    times : ndarray, (n,)
-        Seconds; held at the ends outside [0, (T-1)/fps].
-
-    Returns
-    -------
-    ndarray, (n, K)
-    """
-    trajectory = np.asarray(trajectory, dtype=float)
-    grid = np.arange(len(trajectory)) / float(fps)
-    times = np.asarray(times, dtype=float)
-    if len(grid) == len(times) and np.allclose(grid, times, atol=1e-6, rtol=0):
-        return trajectory
-    return np.stack([np.interp(times, grid, trajectory[:, k]) for k in range(trajectory.shape[1])], axis=1)
 
 
 # ----------------------------------------------------------------------------- evaluation

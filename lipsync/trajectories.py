@@ -13,6 +13,9 @@ line and character (``results/trajectories/<character>/<id>.npz``):
     The line's length in seconds.
 ``model`` () str
     The mouth model's kind that made it (:mod:`lipsync.models`).
+
+:func:`resample_trajectory` reads a trajectory sampled at t / fps at other times (e.g. a
+clip's video frame timestamps).
 """
 
 import numpy as np
@@ -55,3 +58,25 @@ def read_trajectory(path):
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise InputError(f"not a trajectory file ({exc})", path) from None
     return weights, fps, info
+
+
+def resample_trajectory(trajectory, fps, times):
+    """Values of a trajectory sampled at t / fps, read at other times (linear interpolation).
+
+    Parameters
+    ----------
+    trajectory : ndarray, (T, K)
+    fps : float
+    times : ndarray, (n,)
+        Seconds; held at the ends outside [0, (T-1)/fps].
+
+    Returns
+    -------
+    ndarray, (n, K)
+    """
+    trajectory = np.asarray(trajectory, dtype=float)
+    grid = np.arange(len(trajectory)) / float(fps)
+    times = np.asarray(times, dtype=float)
+    if len(grid) == len(times) and np.allclose(grid, times, atol=1e-6, rtol=0):
+        return trajectory
+    return np.stack([np.interp(times, grid, trajectory[:, k]) for k in range(trajectory.shape[1])], axis=1)

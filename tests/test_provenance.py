@@ -152,7 +152,7 @@ def test_editing_any_module_a_rule_imports_rekeys_that_rule(tmp_path):
 
 def test_code_hash_leaves_out_what_a_rule_does_not_run(tmp_path):
     pkg = shutil.copytree(PACKAGE, tmp_path / "lipsync", ignore=shutil.ignore_patterns("__pycache__"))
-    keyshapes, model = SCRIPTS / "keyshapes.py", SCRIPTS / "phoneme_model.py"
+    keyshapes, model = SCRIPTS / "keyshapes.py", SCRIPTS / "train_model.py"
     h_key, h_model = (provenance.code_hash(s, package_dir=pkg) for s in (keyshapes, model))
     for rel in ("render.py", "data/visemes.tsv", "bench/meshik.py"):
         (pkg / rel).write_text((pkg / rel).read_text() + "\n# an edit\n")

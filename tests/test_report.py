@@ -83,9 +83,19 @@ def inputs(tmp_path_factory):
     T, K = 75, 6
     weights = np.abs(np.sin(np.linspace(0, 3, T)[:, None] * (1 + np.arange(K)))) / 2
     phones = [(0.0, 0.4, "sil"), (0.4, 0.55, "b"), (0.55, 0.8, "ih"), (0.8, 1.1, "n"), (1.2, 2.5, "aa")]
-    evaluation = pd.DataFrame(
-        {"weight_rmse": [0.081234, 0.1512, np.nan], "opening_corr": [0.71, 0.42, 0.0], "clips": [20, 20, 20]},
-        index=pd.Index(["synthesis", "step", f"closed {EVIL}"], name="method"))
+    t = np.arange(T) / 25.0
+    models = {"ict_facekit": {
+        "held_out_clips": ["bbaf2n"],
+        "methods": {"context": {"weight_rmse": 0.081234, "opening_corr": 0.71, "clips": 20},
+                    "step": {"weight_rmse": 0.1512, "opening_corr": 0.42, "clips": 20},
+                    f"closed {EVIL}": {"weight_rmse": None, "opening_corr": None, "clips": 20}},
+        "example": {"clip": "bbaf2n", "times": t.tolist(), "phones": [list(p) for p in phones],
+                    "weights": {"ezzat": weights.tolist()},
+                    "opening": {"tracked": (0.3 + 0.2 * np.sin(6 * t)).tolist(), "ezzat": (0.3 + 0.1 * np.sin(6 * t)).tolist()}},
+        "models": {"ezzat": {"kind": "ezzat", "params": {"lam": "auto", "lam_grid": [0.01, 0.1, 1.0]},
+                             "learned": {"lam_": 0.1, "offset_": -0.02},
+                             "cv_results": {"offset": [-0.02, 0.0], "lam": [0.01, 0.1, 1.0],
+                                            "rmse": [[0.2, 0.15, 0.3], [0.21, 0.16, 0.31]]}}}}}
     return {
         "report": res / "report" / "report.html",
         "inputs": ReportInputs(
@@ -99,7 +109,8 @@ def inputs(tmp_path_factory):
             phoneme_plot=_png(pics / "phonemes.png", 4),
             trajectories=[Trajectory("bbaf2n", weights, 25.0, phones, [f"keyshape_{k:02d}" for k in range(K)]),
                           {"id": "rand", "weights": rng.uniform(0, 1, (30, 3)), "fps": 30.0}],
-            evaluation=evaluation,
+            models=models,
+            chosen_model="context",
             bench=[bench],
             utterances=[
                 {"id": "bbaf2n", "character": "ict_facekit", "text": f"bin blue {EVIL}", "usd": usd,
@@ -119,8 +130,9 @@ def report(inputs):
 def test_images_are_png_data_uris(report):
     _, page = report
     imgs = [a for t, a in _parse(page).tags if t == "img"]
-    # contact sheet, 2 sculpt sheets, phoneme plot, 2 trajectories
-    assert len(imgs) == 6
+    # contact sheet, 2 sculpt sheets, the models' opening plot, the ezzat weights and CV plots,
+    # phoneme plot, 2 trajectories
+    assert len(imgs) == 9
     for attrs in imgs:
         src = attrs["src"]
         assert src.startswith("data:image/png;base64,")
@@ -167,8 +179,8 @@ def test_text_is_escaped(report):
 def test_tables(report):
     _, page = report
     text = " ".join(_parse(page).text)
-    # evaluation: named index becomes a column, 4 significant digits, NaN as n/a
-    for s in ("method", "synthesis", "0.08123", "0.1512", "n/a", "weight_rmse"):
+    # the models' table: 4 significant digits, None as n/a, the animating model marked
+    for s in ("method", "context (animates)", "0.08123", "0.1512", "n/a", "weight_rmse", "learned.lam_"):
         assert s in text
     # bench flattened to dotted keys
     for s in ("short_3s.ms_per_utterance", "2.067", "cores 2, python 3.11.7", "render.size", "512, 512"):
@@ -183,7 +195,7 @@ def test_dict_and_keywords(tmp_path, inputs):
                        bench={"custom": {"a": {"b": 1.5}}})
     page = out.read_text()
     assert "from a dict" in page and "a.b" in page and page.count("<img ") == 1
-    assert 'id="evaluation"' not in page and 'id="utterances"' not in page
+    assert 'id="models"' not in page and 'id="utterances"' not in page
 
 
 def test_empty_report(tmp_path):
@@ -304,10 +316,10 @@ def test_chromium_loads_every_image(tmp_path, report):
     # the probe sits in the report's folder so that relative links resolve as in the report
     probe = path.parent / "probe.html"
     try:
-        assert _image_check(exe, probe, tmp_path / "p1", page) == (6, 0)
+        assert _image_check(exe, probe, tmp_path / "p1", page) == (9, 0)
         # the same check on a broken picture must fail
         broken = page.replace("data:image/png;base64,", "data:image/png;base64,AAAA", 1)
-        assert _image_check(exe, probe, tmp_path / "p2", broken) == (6, 1)
+        assert _image_check(exe, probe, tmp_path / "p2", broken) == (9, 1)
     finally:
         probe.unlink(missing_ok=True)
 

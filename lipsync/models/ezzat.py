@@ -99,7 +99,7 @@ class EzzatModel(MouthModel):
 
     def _trajectories(self, phoneme_model, line, times, lams):
         """Eq. 2's trajectory for each λ of ``lams``, read at ``times``: list of (T, K)."""
-        from lipsync.evaluation import resample_trajectory
+        from lipsync.trajectories import resample_trajectory
         from lipsync.synthesis import data_term, normalize_rows, solve_trajectory
 
         fps = _solve_rate(times)
