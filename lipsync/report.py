@@ -147,7 +147,8 @@ class ReportInputs:
         Benchmark JSON files (``results/bench/*.json``) or their loaded contents.
     utterances : list of dict
         Keys ``id`` (required), ``character``, ``text``, ``usd`` (path), ``preview`` (path
-        to an MP4), ``gltf`` (path to the ``.glb``) and ``links`` (dict of label -> path). A
+        to an MP4), ``gltf`` (path to the ``.glb``), ``links`` (dict of label -> path) and
+        ``note`` (shown under the id, e.g. that the line is a training clip the models saw). A
         path that does not exist shows as *missing* rather than as a broken link.
     player_script : path, optional
         The 3D player's bundle (:data:`lipsync.player.BUNDLE`); copied beside the report, and
@@ -441,7 +442,8 @@ def _utterance_section(utterances, report_dir, with_player=False):
             + (["3D"] if has_gltf else []) + link_labels)
     rows = []
     for u in utterances:
-        cells = [_esc(u["id"]), _esc(u.get("character", ""))]
+        cells = [_esc(u["id"]) + (f'<p class="meta">{_esc(u["note"])}</p>' if u.get("note") else ""),
+                 _esc(u.get("character", ""))]
         if has_text:
             cells.append(_esc(u.get("text") or ""))
         cells.append(_link(u["usd"], report_dir) if u.get("usd") else "")

@@ -6,6 +6,10 @@ from lipsync.training import split_clips
 
 TRAIN_CLIPS, HELD_OUT_CLIPS = split_clips(CLIPS, config["evaluation"]["hold_out_every"])
 MODEL_KIND = config["model"]["kind"]
+# text lines are read from their TTS audio only where the training voice is the TTS voice too
+TTS_AUDIO = config["model"]["tts_audio"]
+if TTS_AUDIO == "auto":
+    TTS_AUDIO = config["training"]["sheet"] == "demo"
 
 
 wildcard_constraints:

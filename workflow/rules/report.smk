@@ -49,6 +49,9 @@ rule report:
         bench_dir=f"{RESULTS}/bench",
         training=config["training"]["sheet"],
         model_kind=MODEL_KIND,
+        # lines that are training clips the models were fitted on: their previews beside the
+        # real video are labelled as such
+        seen=[u for u in UTTERANCES if u in TRAIN_CLIPS],
     benchmark:
         f"{RESULTS}/benchmarks/report.tsv"
     log:

@@ -207,7 +207,7 @@ for _batch, _ids in UTTERANCE_BATCHES.items():
                 character=CHARACTERS[_character] if _rig_inputs(_character) else None,
                 texts=[UTTERANCES[u].text or UTTERANCES[u].transcript or "" for u in _ids],
                 line_kinds=[UTTERANCES[u].kind for u in _ids],
-                tts_audio=config["model"]["tts_audio"],
+                tts_audio=TTS_AUDIO,
                 synthesis=settings("synthesis"),
                 export=settings("export"),
             resources:

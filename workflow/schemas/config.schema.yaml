@@ -170,11 +170,13 @@ properties:
           "context" (phone context and audio, lipsync.models.context) or "ezzat" (the seed's
           Gaussian phoneme model and Eq. 2 trajectory, lipsync.models.ezzat)
       tts_audio:
-        type: boolean
-        default: true
+        enum: [auto, true, false]
+        default: auto
         description: >-
-          animate `text` lines (spoken by espeak-ng) from their synthetic audio too; false
-          gives them the context model's phone-only fit
+          animate `text` lines (spoken by espeak-ng) from their synthetic audio as well as
+          their phones: "auto" does so when the training clips are espeak-ng's voice too (the
+          demo corpus) and reads only the phones otherwise (the context model's phone-only
+          fit), since audio features learned on an actor's voice do not hold for the TTS voice
       ezzat:
         type: object
         additionalProperties: false

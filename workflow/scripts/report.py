@@ -40,6 +40,8 @@ with logged(snakemake.log[0]):
     for character in characters:
         for utt in utterances:
             row = {"id": utt, "character": character, "text": par.utterances[utt], "usd": usd[character, utt]}
+            if utt in par.seen:
+                row["note"] = "a training clip: the models were fitted on it"
             if previews:
                 row["preview"] = previews[character, utt]
             if gltf:
