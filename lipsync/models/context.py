@@ -13,10 +13,13 @@ key-shape weights from
   utterance, read every ``audio_step`` from ``audio_window[0]`` to ``audio_window[1]``).
 
 The regressor is ridge regression on standardised features (one linear map from the
-features to the K weights; the output is clipped at 0 and each frame divided by its sum,
-:mod:`lipsync.models.base`), followed by a Gaussian smoothing over time of standard
-deviation ``smoothing`` seconds. It was chosen over an MLP by the held-out measurements
-recorded in the bench (``python -m lipsync.bench quality``).
+features to the K weights), followed by a Gaussian smoothing over time of standard
+deviation ``smoothing`` seconds and two learned post-filters
+(:mod:`lipsync.models.postfilter`): the deviations from the training mean are scaled to the
+real weights' spread (``variance_scaling``; the factor is measured on the cross-validated
+predictions of the training clips), and over every /p b m/ the weights are blended toward
+the training clips' closed pose (``closure``). The output is then clipped at 0 and each
+frame divided by its sum (:mod:`lipsync.models.base`).
 
 Cross-validation over the training clips (folds by clip, :mod:`lipsync.models.base`) chooses
 the ridge strength from ``alpha_grid`` (when ``alpha="auto"``), the smoothing from
@@ -33,7 +36,8 @@ with audio always use the audio.
 import numpy as np
 
 from lipsync.errors import InputError
-from lipsync.models.base import MouthModel, check_training, cv_rmse, fold_of
+from lipsync.models.base import MouthModel, check_training, cv_rmse, fold_of, normalize_weights
+from lipsync.models.postfilter import close_lips, closed_pose, scale_spread, spread_scale
 
 DEFAULT_ALPHA_GRID = tuple(float(v) for v in np.logspace(0, 4, 9))
 DEFAULT_OFFSET_GRID = (-0.04, -0.02, 0.0, 0.02, 0.04)
@@ -77,9 +81,15 @@ class ContextModel(MouthModel):
     alpha : float or "auto"
         Ridge strength on standardised features.
     smoothing : float or "auto"
-        σ (s) of the Gaussian smoothing of the output.
+        σ (s) of the Gaussian smoothing of the output. None by default: the cross-validated
+        weight error barely prefers a light smoothing, while the unsmoothed output already
+        moves less than the actor's mouth (the bench's ``smoothness`` below 1).
     offset : float or "auto"
         Lag of the mouth behind the sound (s), :mod:`lipsync.models.base`.
+    variance_scaling : bool
+        Scale the output's deviations from the training mean to the real weights' spread.
+    closure : float in [0, 1]
+        Blend toward the closed pose at the middle of every /p b m/ (0: off).
     alpha_grid, smoothing_grid, offset_grid : sequence of float
         Candidates for ``"auto"``.
     n_folds : int
@@ -97,6 +107,14 @@ class ContextModel(MouthModel):
     phone_coef_, phone_intercept_ : ndarray
         The phone-only fit, for lines without audio.
     alpha_, phone_alpha_, smoothing_, offset_ : float
+    spread_mean_ : ndarray, (K,)
+        Training mean of the real weights (the centre of the variance scaling).
+    spread_scale_, phone_spread_scale_ : ndarray, (K,)
+        Variance scaling factors of the full and the phone-only fit (ones without
+        ``variance_scaling``).
+    closed_pose_ : ndarray, (K,)
+        Mean real weights at the middle of the training clips' bilabials (NaN if they have
+        none: no closure).
     cv_results_ : dict
         ``offset``, ``smoothing``, ``alpha`` grids and ``rmse`` (offset × smoothing × α) for
         the full and the phone-only fit.
@@ -109,8 +127,8 @@ class ContextModel(MouthModel):
     kind = "context"
 
     def __init__(self, phone_window=(-0.4, 0.4), phone_step=0.04, audio=True, audio_window=(-0.1, 0.1),
-                 audio_step=0.02, n_mels=40, alpha="auto", smoothing="auto", offset="auto",
-                 alpha_grid=DEFAULT_ALPHA_GRID, smoothing_grid=DEFAULT_SMOOTHING_GRID,
+                 audio_step=0.02, n_mels=40, alpha="auto", smoothing=0.0, offset="auto",
+                 variance_scaling=True, closure=1.0, alpha_grid=DEFAULT_ALPHA_GRID, smoothing_grid=DEFAULT_SMOOTHING_GRID,
                  offset_grid=DEFAULT_OFFSET_GRID, n_folds=5):
         self.phone_window = phone_window
         self.phone_step = phone_step
@@ -121,6 +139,8 @@ class ContextModel(MouthModel):
         self.alpha = alpha
         self.smoothing = smoothing
         self.offset = offset
+        self.variance_scaling = variance_scaling
+        self.closure = closure
         self.alpha_grid = alpha_grid
         self.smoothing_grid = smoothing_grid
         self.offset_grid = offset_grid
@@ -165,6 +185,8 @@ class ContextModel(MouthModel):
             raise InputError(f"alpha must be > 0, got {self.alpha}")
         if self.smoothing != "auto" and not float(self.smoothing) >= 0:
             raise InputError(f"smoothing must be >= 0, got {self.smoothing}")
+        if not (isinstance(self.closure, (int, float)) and 0 <= self.closure <= 1):
+            raise InputError(f"closure must be a number in [0, 1], got {self.closure!r}")
         self._offsets()
 
     def fit(self, lines, targets):
@@ -215,7 +237,8 @@ class ContextModel(MouthModel):
                                           "rmse": full[:, :, 0].tolist()}
         self.offset_, self.smoothing_, self.alpha_, self.phone_alpha_ = offset, smoothing, alpha, phone_alpha
         X = [self._features(line, t - self.offset_, audio_cache) for line, t, _, _ in data]
-        stats = _GramStats(X, [w for _, _, w, _ in data], [v for *_, v in data], np.zeros(len(data), int), 1)
+        fold, n_folds = fold_of(len(data), self.n_folds)
+        stats = _GramStats(X, [w for _, _, w, _ in data], [v for *_, v in data], fold, n_folds)
         full = stats.fold_solver(None, None)
         self.mean_, self.scale_ = full.mean, full.scale
         self.coef_, self.intercept_ = full.coefficients(self.alpha_)
@@ -225,9 +248,31 @@ class ContextModel(MouthModel):
         else:
             self.phone_alpha_ = self.alpha_
             self.phone_coef_, self.phone_intercept_ = self.coef_, self.intercept_
-        self.n_weights_ = int(self.coef_.shape[1])
+        self.n_weights_ = K = int(self.coef_.shape[1])
+        real = [w for _, _, w, _ in data]
+        self.spread_mean_ = np.nanmean(np.vstack(real), axis=0)
+        self.spread_scale_ = self.phone_spread_scale_ = np.ones(K)
+        if self.variance_scaling:
+            self.spread_scale_ = spread_scale(real, self._cv_predictions(stats, X, data, fold, None, self.alpha_),
+                                              self.spread_mean_)
+            self.phone_spread_scale_ = (spread_scale(real, self._cv_predictions(
+                stats, X, data, fold, self._n_phone_columns(), self.phone_alpha_), self.spread_mean_)
+                if self.audio else self.spread_scale_)
+        pose = closed_pose([line for line, *_ in data], [(t - self.offset_, w) for _, t, w, _ in data])
+        self.closed_pose_ = np.full(K, np.nan) if pose is None else pose
         self.n_clips_ = len(data)
         return self
+
+    def _cv_predictions(self, stats, X, data, fold, columns, alpha):
+        """Each clip's smoothed prediction by the fit on the other folds (the variance scaling's input)."""
+        out = [None] * len(data)
+        for f in np.unique(fold):
+            solver = stats.fold_solver(f, columns)
+            coef, intercept = solver.coefficients(alpha)
+            for c in np.flatnonzero(fold == f):
+                x = X[c] if columns is None else X[c][:, :columns]
+                out[c] = _smooth(((x - solver.mean) / solver.scale) @ coef + intercept, data[c][1], self.smoothing_)
+        return out
 
     def _cv_table(self, data, offsets, smoothings, alphas, audio_cache, phone=True):
         """Cross-validated RMSE, (offsets, smoothings, alphas), of the full and the phone-only fit."""
@@ -258,14 +303,17 @@ class ContextModel(MouthModel):
     def _predict(self, line, times):
         if self.audio and line.audio is not None:
             X = self._features(line, times)
-            coef, intercept = self.coef_, self.intercept_
+            coef, intercept, spread = self.coef_, self.intercept_, self.spread_scale_
         else:
             model = self if not self.audio else self._phone_only()
             X = model._features(line, times)
-            coef, intercept = self.phone_coef_, self.phone_intercept_
+            coef, intercept, spread = self.phone_coef_, self.phone_intercept_, self.phone_spread_scale_
         n = coef.shape[0]
         Z = (X - self.mean_[:n]) / self.scale_[:n]
-        return _finish(Z @ coef + intercept, times, self.smoothing_)
+        W = scale_spread(_smooth(Z @ coef + intercept, times, self.smoothing_), self.spread_mean_, spread)
+        if np.isfinite(self.closed_pose_).all():
+            W = close_lips(W, line.phones, times, self.closed_pose_, self.closure)
+        return normalize_weights(W)
 
     def _phone_only(self):
         clone = ContextModel(**{**self.get_params(), "audio": False})
@@ -275,7 +323,8 @@ class ContextModel(MouthModel):
         """Arrays and values that :func:`lipsync.models.save_model` stores."""
         return {name: getattr(self, name) for name in (
             "offset_", "smoothing_", "alpha_", "phone_alpha_", "mean_", "scale_", "coef_", "intercept_",
-            "phone_coef_", "phone_intercept_", "cv_results_", "n_weights_", "n_clips_")}
+            "phone_coef_", "phone_intercept_", "spread_mean_", "spread_scale_", "phone_spread_scale_",
+            "closed_pose_", "cv_results_", "n_weights_", "n_clips_")}
 
     def set_learned_state(self, state):
         for name, value in state.items():

@@ -248,6 +248,18 @@ properties:
               - type: number
               - const: auto
             description: lag of the mouth behind the sound in seconds, or "auto" (cross-validated)
+          variance_scaling:
+            type: boolean
+            description: >-
+              scale the output's deviations from the training mean to the spread of the real
+              weights (measured on cross-validated predictions of the training clips)
+          closure:
+            type: number
+            minimum: 0
+            maximum: 1
+            description: >-
+              blend toward the training clips' closed-lips pose at the middle of every /p b m/
+              (0 off, 1 fully closed there)
   evaluation:
     type: object
     additionalProperties: false
