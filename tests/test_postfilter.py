@@ -39,10 +39,13 @@ def test_spread_scale_ignores_invalid_frames_and_flat_predictions():
     assert_array_equal(spread_scale(real, flat, mean), np.ones(3))
 
 
-def test_closure_gate_is_a_raised_cosine_over_each_bilabial():
+def test_closure_gate_is_flat_over_each_bilabial_with_ramps_at_its_edges():
     times = np.arange(0, 0.9, 0.01)
     gate = closure_gate(PHONES, times)
-    assert_allclose(closure_gate(PHONES, np.array([0.25, 0.225, 0.55, 0.575])), [1.0, 0.5, 1.0, 0.5])
+    # b: 0.2-0.3, ramps over 0.2-0.21 and 0.29-0.3 (a raised cosine: 0.5 halfway up)
+    assert_allclose(closure_gate(PHONES, np.array([0.205, 0.215, 0.25, 0.295, 0.575])), [0.5, 1, 1, 0.5, 1],
+                    atol=1e-12)
+    assert_allclose(closure_gate(PHONES[:2], np.array([0.225]), ramp=0.5), [0.5], atol=1e-12)
     outside = (times <= 0.2) | ((times >= 0.3) & (times <= 0.5)) | (times >= 0.6)
     assert_array_equal(gate[outside], 0.0)
     assert np.all((gate >= 0) & (gate <= 1))

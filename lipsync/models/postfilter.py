@@ -11,8 +11,8 @@ regression's smoothing and before the weights are made non-negative and summing 
   key-shape weight.
 - **Bilabial closure** (:func:`closed_pose`, :func:`closure_gate`, :func:`close_lips`): over
   each /p b m/ phone the weights are blended toward the mean weights of the training frames at
-  the middle of a bilabial (the closed pose), with a raised-cosine gate that is 0 at the
-  phone's edges and ``strength`` at its middle. The lips of a speaker close for every /p b m/;
+  the middle of a bilabial (the closed pose), with a gate that is 0 at the phone's edges,
+  rises over its first and last tenth and is ``strength`` in between. The lips of a speaker close for every /p b m/;
   a per-frame regression averages that closure with the open neighbours and loses it.
 
 Times here are the sound's: the model's offset is applied before (:mod:`lipsync.models.base`).
@@ -53,21 +53,31 @@ def scale_spread(W, mean, scale):
     return mean + scale * (np.asarray(W, dtype=float) - mean)
 
 
-def closure_gate(phones, times, labels=BILABIALS):
-    """(T,) blend factor in [0, 1]: a raised cosine over each phone of ``labels``.
+#: Share of a bilabial at each edge over which the closure ramps up and down: the lips stay
+#: closed over the rest, so that the closure survives resampling to another frame rate and a
+#: line alignment that places the phone a frame early or late.
+RAMP = 0.1
+
+
+def closure_gate(phones, times, labels=BILABIALS, ramp=RAMP):
+    """(T,) blend factor in [0, 1]: 1 over each phone of ``labels``, ramping at its edges.
 
     Parameters
     ----------
     phones : sequence of (start_s, end_s, label)
     times : ndarray, (T,)
         Frame times on the sound's clock (s).
+    labels : sequence of str
+    ramp : float in (0, 0.5]
+        Share of the phone at each edge over which the gate rises from 0 to 1 (a raised
+        cosine).
 
     Returns
     -------
     ndarray, (T,)
-        0.5 − 0.5 cos(2π (t − start) / (end − start)) inside a bilabial (1 at its middle, 0 at
-        its edges), the largest where two overlap; a bilabial shorter than the frame spacing,
-        with no frame inside it, gets 1 at the frame nearest its middle.
+        0 outside the phones and at their edges, 1 between the ramps, the largest where two
+        phones overlap; a phone with no frame inside it gets 1 at the frame nearest its
+        middle.
     """
     times = np.asarray(times, dtype=float)
     gate = np.zeros(len(times))
@@ -75,8 +85,10 @@ def closure_gate(phones, times, labels=BILABIALS):
         if label not in labels or not len(times):
             continue
         x = (times - start) / max(end - start, 1e-9)
-        bump = np.where((x > 0) & (x < 1), 0.5 - 0.5 * np.cos(2 * np.pi * x), 0.0)
-        if not bump.any():
+        inside = (x > 0) & (x < 1)
+        rise = np.clip(np.minimum(x, 1.0 - x) / ramp, 0.0, 1.0)
+        bump = np.where(inside, 0.5 - 0.5 * np.cos(np.pi * rise), 0.0)
+        if not inside.any():
             bump[int(np.argmin(np.abs(times - 0.5 * (start + end))))] = 1.0
         gate = np.maximum(gate, bump)
     return gate
