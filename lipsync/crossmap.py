@@ -45,8 +45,58 @@ def build_meshik(sculpts_file):
     )
 
 
-def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30, threads=1):
-    """MeshIK weights of every frame of one clip.
+#: Default Gauss-Newton step tolerance of cross-mapping (:meth:`lipsync.meshik.MeshIK.solve`'s
+#: ``tol``); its test checks the meshes against a tight solve of the same energy on ICT frames.
+TOL = 1e-4
+
+#: Default ridge strength of cross-mapping (:meth:`lipsync.meshik.MeshIK.solve`'s ``strength``,
+#: relative to the mean curvature of the mesh energy); chosen by the held-out quality of the
+#: lines synthesised from the cross-mapped weights (``python -m lipsync.bench crossmap`` and
+#: ``quality``; the workflow's config key ``crossmap.regularisation``).
+REGULARISATION = 1e-2
+
+
+#: Lanes of the cross-mapping solve (:meth:`lipsync.meshik.MeshIK.solve`, ``chunk * threads``):
+#: the frames are cut into this many contiguous segments whatever the number of threads, so
+#: the weights do not depend on the machine's cores (cached outputs are shared between
+#: machines); 16 a thread on 2 threads, MeshIK's default.
+LANES = 32
+
+
+def _threads(threads):
+    """The threads that share :data:`LANES` out evenly: the largest power of two not above
+    ``threads`` (and :data:`LANES`)."""
+    t = 1
+    while 2 * t <= min(max(1, int(threads)), LANES):
+        t *= 2
+    return t
+
+
+def nnls_prior(nnls_weights, neutral_index):
+    """The weights that make a frame's control targets as a plain linear blend of the sculpts.
+
+    :func:`lipsync.sculpts.control_targets` gives the NNLS weights' shortfall from one to the
+    neutral sculpt; these are those weights with the shortfall added to the neutral's, the
+    ridge's prior (a frame the sculpts reproduce linearly is pulled toward the weights that
+    reproduce it).
+
+    Parameters
+    ----------
+    nnls_weights : (T, K) float
+    neutral_index : int
+
+    Returns
+    -------
+    (T, K) float
+    """
+    P = np.array(nnls_weights, dtype=float)
+    P[:, neutral_index] += 1.0 - P.sum(axis=1)
+    return P
+
+
+def crossmap_weights(ik, sculpts_file, nnls_weights, tol=TOL, max_iter=30, threads=1,
+                     regularisation=REGULARISATION, return_points=False):
+    """MeshIK weights of every frame of one clip, or of many clips stacked.
 
     Parameters
     ----------
@@ -55,11 +105,23 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30, thre
     sculpts_file : mapping
         The character's sculpts (:func:`lipsync.sculpts.load_sculpts`).
     nnls_weights : (T, K) float
-        NNLS weights of the clip; rows of NaN mark invalid frames.
+        NNLS weights of the frames, in clip order (clips stacked one after another); rows of
+        NaN mark invalid frames. Each frame starts from its NNLS weights (or from the
+        previous frame's solution moved as the NNLS weights moved, whichever is better:
+        :meth:`lipsync.meshik.MeshIK.solve`, ``sequence=True``).
     tol, max_iter
         Gauss-Newton stopping (:meth:`lipsync.meshik.MeshIK.solve`).
     threads : int
-        MeshIK's threads (1: :func:`crossmap_clips` runs processes side by side instead).
+        MeshIK's threads (at most; a power of two, :data:`LANES`). The weights are the same
+        whatever the number.
+    regularisation : float
+        Strength of the ridge toward the frame's NNLS weights (:func:`nnls_prior`;
+        :meth:`lipsync.meshik.MeshIK.solve`'s ``strength``). The ICT head's key-shape sculpts
+        include near-duplicates (several closed mouths), which leave flat valleys in the mesh
+        energy where the weights are barely determined; the ridge makes them unique. 0: the
+        seed's plain MeshIK energy.
+    return_points : bool
+        Also return the solved meshes (``points`` (T, n, 3), NaN where invalid).
 
     Returns
     -------
@@ -82,38 +144,35 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=1e-6, max_iter=30, thre
         "control_error": np.full(T, np.nan),
         "nnls_change": np.full(T, np.nan),
     }
+    if return_points:
+        out["points"] = np.full((T, ik.n_vertices, 3), np.nan)
     if not valid.any():
         return out
     controls = sculpts_file["controls"]
-    targets = control_targets(W[valid], sculpts_file["sculpts"], controls, int(sculpts_file["neutral_index"]))
-    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=False,
-                      threads=threads)
+    neutral = int(sculpts_file["neutral_index"])
+    targets = control_targets(W[valid], sculpts_file["sculpts"], controls, neutral)
+    threads = _threads(threads)
+    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=return_points,
+                      threads=threads, chunk=LANES // threads, prior=nnls_prior(W[valid], neutral),
+                      strength=regularisation)
     out["weights"][valid] = result.weights
     out["iterations"][valid] = result.iterations
     out["control_error"][valid] = result.control_error
     out["nnls_change"][valid] = np.abs(result.weights - W[valid]).max(axis=1)
+    if return_points:
+        out["points"][valid] = result.points
     return out
 
 
-_WORKER = {}
+def crossmap_clips(sculpts_path, clip_weights, threads=1, tol=TOL, max_iter=30, regularisation=REGULARISATION):
+    """:func:`crossmap_weights` for many clips, all their frames in one MeshIK solve.
 
-
-def _init_worker(sculpts_path):
-    from lipsync.sculpts import load_sculpts
-
-    _WORKER["sculpts"] = load_sculpts(sculpts_path)
-    _WORKER["ik"] = build_meshik(_WORKER["sculpts"])
-
-
-def _crossmap_in_worker(nnls_weights, tol, max_iter):
-    return crossmap_weights(_WORKER["ik"], _WORKER["sculpts"], nnls_weights, tol=tol, max_iter=max_iter)
-
-
-def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
-    """:func:`crossmap_weights` for many clips, in ``n_jobs`` processes.
-
-    Clips are independent, so they are shared out over processes, each of which builds its
-    own MeshIK (one factorisation) and maps whole clips.
+    One solve of all frames, not one a clip: MeshIK solves its frames in lanes of contiguous
+    segments side by side (``chunk`` a thread), each frame starting from its predecessor's
+    solution, so the lanes' batches stay full and the segments long (per clip, a clip's
+    frames were cut into segments of a few frames). The clips are stacked in the order
+    given; a frame after a clip boundary starts from its own NNLS weights or the previous
+    clip's last solution moved, whichever has the lower energy.
 
     Parameters
     ----------
@@ -121,9 +180,9 @@ def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
         The character's sculpts NPZ (:func:`lipsync.sculpts.save_sculpts`).
     clip_weights : sequence of (T_c, K) float
         NNLS weights of each clip; rows of NaN mark invalid frames.
-    n_jobs : int
-        Processes; 1 maps in this process.
-    tol, max_iter
+    threads : int
+        MeshIK's threads (the kernels, solves and matrix products release the GIL).
+    tol, max_iter, regularisation
         As for :func:`crossmap_weights`.
 
     Returns
@@ -131,18 +190,22 @@ def crossmap_clips(sculpts_path, clip_weights, n_jobs=1, tol=1e-6, max_iter=30):
     list of dict
         One :func:`crossmap_weights` result per clip, in the order given.
     """
-    if n_jobs <= 1 or len(clip_weights) < 2:
-        _init_worker(sculpts_path)
-        try:
-            return [_crossmap_in_worker(W, tol, max_iter) for W in clip_weights]
-        finally:
-            _WORKER.clear()
-    from lipsync.workers import process_map
+    from lipsync.sculpts import load_sculpts
 
-    # a worker that raises or dies fails the whole mapping at once (lipsync.workers)
-    return process_map(_crossmap_in_worker, [(np.asarray(W, dtype=float), tol, max_iter) for W in clip_weights],
-                       n_jobs, initializer=_init_worker, initargs=(str(sculpts_path),),
-                       describe=lambda i: f"cross-mapping clip {i + 1} of {len(clip_weights)}")
+    sculpts = load_sculpts(sculpts_path)
+    ik = build_meshik(sculpts)
+    clip_weights = [np.asarray(W, dtype=float) for W in clip_weights]
+    K = len(sculpts["sculpts"])
+    for c, W in enumerate(clip_weights):
+        if W.ndim != 2 or W.shape[1] != K:
+            raise InputError(f"clip {c + 1}: weights have shape {W.shape}, the character has {K} sculpts",
+                             sculpts_path)
+    if not clip_weights:
+        return []
+    offsets = np.concatenate([[0], np.cumsum([len(W) for W in clip_weights])])
+    both = crossmap_weights(ik, sculpts, np.concatenate(clip_weights), tol=tol, max_iter=max_iter,
+                            threads=threads, regularisation=regularisation)
+    return [{f: both[f][offsets[c]:offsets[c + 1]] for f in FIELDS} for c in range(len(clip_weights))]
 
 
 def crossmap_table(times, result):

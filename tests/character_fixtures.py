@@ -12,7 +12,8 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 ICT_YAML = REPO / "characters" / "ict_facekit" / "character.yaml"
-# Real GRID s1 clips; bwbg8n holds a wide jaw-open frame (1.9 cm inner-lip opening). With
+# Real GRID s1 clips (tracked by the `grid_frames` fixture, conftest); bwbg8n holds a wide
+# jaw-open frame (1.9 cm inner-lip opening). With
 # only narrow openings the widest can come from a raised upper lip rather than the jaw
 # (bbas3a: 1.1 cm, chin 0.1 cm lower than neutral), and jawOpen rightly stays small there.
 CLIPS = ("bbaf2n", "bgat8n", "bwbg8n")
@@ -27,15 +28,13 @@ def _cached(key, make):
 
 
 @pytest.fixture(scope="session")
-def keyshapes(grid_dir):
-    """Key-shapes of the first real GRID s1 clips (tracked here, a few seconds)."""
+def keyshapes(grid_frames):
+    """Key-shapes of the first real GRID s1 clips (``grid_frames``, conftest)."""
 
     def make():
         from lipsync.keyshapes import KeyShapes
-        from lipsync.tracking import track_video
 
-        frames = {clip: track_video(grid_dir / "video" / f"{clip}.mpg") for clip in CLIPS}
-        return KeyShapes(features="landmarks").fit(frames)
+        return KeyShapes(features="landmarks").fit(grid_frames)
 
     return _cached("keyshapes", make)
 

@@ -32,3 +32,13 @@ def ict_dir():
     if not (ICT_DIR / "FaceXModel").is_dir():
         pytest.skip(f"ICT-FaceKit data not found at {ICT_DIR} (set LIPSYNC_DATA to the shared data folder)")
     return ICT_DIR
+
+
+@pytest.fixture(scope="session")
+def grid_frames(grid_dir):
+    """Frame records of the GRID clips of ``character_fixtures.CLIPS`` (tracked once a session),
+    clip -> record."""
+    from character_fixtures import CLIPS
+    from lipsync.tracking import track_video
+
+    return {clip: track_video(grid_dir / "video" / f"{clip}.mpg") for clip in CLIPS}

@@ -491,3 +491,90 @@ def test_ict_fast_path_matches_reference_path(ict_face):
     assert np.abs(fast.weights - ref.weights).max() <= 2e-5
     assert np.linalg.norm(fast.points - ref.points, axis=2).max() <= 2e-5  # cm
     assert np.all(np.abs(fast.energy - ref.energy) <= 1e-7 * np.median(ref.energy))
+
+
+# -- the ridge toward a prior (solve's strength) ------------------------------------------------
+def _noisy_targets(mk, w, controls, seed):
+    rng = np.random.default_rng(seed)
+    return mk.blend(w)[:, controls] + 0.05 * rng.normal(size=(len(w), len(controls), 3))
+
+
+def test_strength_zero_is_the_plain_energy_exactly(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(7, 4, seed=11)
+    controls = np.array([3, 17, 30, 44, 58])
+    targets = _noisy_targets(mk, w, controls, 12)
+    plain = mk.solve(controls, targets, w0=w)
+    zero = mk.solve(controls, targets, w0=w, prior=w[::-1] + 0.3, strength=0.0)
+    assert np.array_equal(zero.weights, plain.weights)
+    assert np.array_equal(zero.iterations, plain.iterations)
+    assert np.array_equal(zero.points, plain.points)
+    assert np.array_equal(zero.energy, plain.energy)
+
+
+def test_large_strength_returns_the_prior(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    w = smooth_weights(5, 4, seed=13)
+    controls = np.array([3, 17, 30, 44, 58])
+    targets = _noisy_targets(mk, w, controls, 14)
+    prior = w + np.array([0.1, -0.05, 0.0, 0.2])
+    res = mk.solve(controls, targets, w0=w, prior=prior, strength=1e8, tol=1e-10)
+    assert res.converged.all()
+    assert_allclose(res.weights, prior, atol=1e-6)
+    # the controls still sit on their targets (hard constraints)
+    assert res.control_error.max() <= 1e-9
+    # and a moderate strength lands between the plain solution and the prior
+    plain = mk.solve(controls, targets, w0=w, tol=1e-10)
+    mid = mk.solve(controls, targets, w0=w, prior=prior, strength=1.0, tol=1e-10)
+    d_plain, d_mid = np.abs(plain.weights - prior).max(axis=1), np.abs(mid.weights - prior).max(axis=1)
+    assert np.all(d_mid < d_plain)
+
+
+def test_ridge_makes_a_flat_valley_unique():
+    # two identical examples: the energy depends on their sum only, so the plain solve keeps
+    # whatever split its start had; the ridge picks the split of the prior
+    V, F = grid()
+    origin = int(np.argmin(np.linalg.norm(V, axis=1)))
+    R = V @ rotation([1, 0, 0], 0.7).T
+    mk = MeshIK(V, F, np.stack([V, R, R, V @ rotation([0, 1, 0], 0.7).T]), anchors=[origin])
+    w = np.array([[0.4, 0.2, 0.2, 0.2]])
+    controls = np.array([3, 17, 30, 44, 58])
+    targets = _noisy_targets(mk, w, controls, 15)
+    starts = [np.array([[0.4, 0.4, 0.0, 0.2]]), np.array([[0.4, 0.0, 0.4, 0.2]])]
+    plain = [mk.solve(controls, targets, w0=s, tol=1e-10, max_iter=60) for s in starts]
+    assert abs(plain[0].weights[0, 1] - plain[1].weights[0, 1]) > 0.1  # not unique
+    prior = np.array([[0.35, 0.3, 0.1, 0.25]])
+    ridge = [mk.solve(controls, targets, w0=s, prior=prior, strength=1e-3, tol=1e-10, max_iter=60)
+             for s in starts]
+    assert ridge[0].converged.all() and ridge[1].converged.all()
+    assert_allclose(ridge[0].weights, ridge[1].weights, atol=1e-6)
+    assert_allclose(ridge[0].points, ridge[1].points, atol=1e-6)
+    # along the valley the data term is flat: the split between the twins is the prior's
+    diff = ridge[0].weights[0, 1] - ridge[0].weights[0, 2]
+    assert_allclose(diff, prior[0, 1] - prior[0, 2], atol=1e-6)
+
+
+def test_ridge_scale_is_the_mean_diagonal_of_the_model(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    controls = np.array([3, 17, 30, 44, 58])
+    setup = mk._control_setup(controls)
+    _, _, fixed, system, D, schur_init, DLD = setup
+    H = mk._hessian(system, np.full((1, 4), 0.25), D, schur_init, DLD, fixed)[0]
+    assert_allclose(mk.ridge_scale(controls), np.trace(H) / 4, rtol=1e-12)
+    assert mk.ridge_scale(controls) > 0
+
+
+@pytest.mark.parametrize("strength", [-1e-3, np.nan, np.inf])
+def test_error_strength_negative_or_not_finite(rotated_grid, strength):
+    V, F, X, origin, mk = rotated_grid
+    controls = np.array([3, 17, 30])
+    with pytest.raises(InputError, match="strength must be a finite number >= 0"):
+        mk.solve(controls, mk.blend(np.full((1, 4), 0.25))[:, controls], strength=strength)
+
+
+def test_error_prior_frame_count(rotated_grid):
+    V, F, X, origin, mk = rotated_grid
+    controls = np.array([3, 17, 30])
+    w = np.full((2, 4), 0.25)
+    with pytest.raises(InputError, match="prior has 1 frames, targets have 2"):
+        mk.solve(controls, mk.blend(w)[:, controls], prior=w[:1], strength=0.1)

@@ -219,3 +219,48 @@ def test_default_tolerance_lands_within_tolerance_of_tight_solution(moving_ancho
     assert np.abs(fast.weights - tight.weights).max() <= 1e-4
     assert np.all(fast.energy >= tight.energy * (1 - 1e-12))
     assert_allclose(fast.energy, tight.energy, rtol=1e-6)
+
+
+def test_ridge_energy_gradient_and_model_are_exact(moving_anchor):
+    from lipsync.meshik.energy import with_ridge
+
+    mk = moving_anchor
+    K = mk.n_examples
+    rng = np.random.default_rng(17)
+    system, W, base, D, fixed = evaluation_case(mk, 3, rng)
+    prior = rng.uniform(0, 0.6, size=(3, K))
+    rho = 0.7
+
+    def energies(Wn, frames):
+        return mk._energies(system, Wn, base[frames], D, fixed)
+
+    def gradients(state, rows):
+        return mk._gradients(system, state, rows, D, fixed)
+
+    def model(Wn):
+        return np.stack([np.eye(K) * (1.0 + i) for i in range(len(Wn))])
+
+    r_energies, r_gradients, r_model = with_ridge(energies, gradients, model, prior, rho)
+
+    def evaluate_ridge(Wn, frames):
+        E0, state = r_energies(Wn, frames)
+        E, g, x = r_gradients(state, np.arange(len(frames)))
+        assert_allclose(E0, E, rtol=1e-10)
+        return E, g
+
+    frames = np.array([2, 0])  # the rows are frames 2 and 0: each row takes its own prior
+    E, g = evaluate_ridge(W[frames], frames)
+    plain_E, plain_g, _ = evaluate(mk, system, W[frames], base[frames], D, fixed)
+    R = W[frames] - prior[frames]
+    assert_allclose(E, plain_E + rho * (R * R).sum(axis=1), rtol=1e-12)
+    h = 1e-6
+    for row in range(2):
+        fd = np.empty(K)
+        for k in range(K):
+            e = np.zeros((2, K))
+            e[row, k] = h
+            up, down = evaluate_ridge(W[frames] + e, frames)[0], evaluate_ridge(W[frames] - e, frames)[0]
+            fd[k] = (up[row] - down[row]) / (2 * h)
+        assert_allclose(-2 * g[row], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+    # the model gains the ridge's Hessian (half of it: the models are half-Hessians) exactly
+    assert_allclose(r_model(W[:2]) - model(W[:2]), np.broadcast_to(rho * np.eye(K), (2, K, K)), rtol=0, atol=1e-15)

@@ -147,6 +147,45 @@ def _check_finite(a, what, path=None):
         raise InputError(f"{what} contains NaN or infinite values", path)
 
 
+def with_ridge(energies, gradients, model, prior, rho):
+    """The evaluations of :func:`lipsync.meshik.gauss_newton.solve_lanes` for the energy plus
+    the ridge ``rho ||w - prior[frame]||^2``.
+
+    The ridge adds ``rho |w - p|^2`` to the energy, ``-rho (w - p)`` to the negative
+    half-gradient and ``rho I`` to the Gauss-Newton model (half the Hessian): all exact, so the
+    line search and the BFGS pairs see the regularised energy throughout.
+
+    Parameters
+    ----------
+    energies, gradients, model : callable
+        As for :func:`~lipsync.meshik.gauss_newton.solve_lanes`.
+    prior : (T, K) float
+        Every frame's prior weights.
+    rho : float
+        The ridge's curvature (energy units per squared weight).
+
+    Returns
+    -------
+    (energies, gradients, model)
+    """
+    K = prior.shape[1]
+
+    def ridge_energies(W, frames):
+        E, state = energies(W, frames)
+        R = W - prior[frames]
+        return E + rho * np.einsum("tk,tk->t", R, R), (state, R)
+
+    def ridge_gradients(state, rows):
+        state, R = state
+        E, g, x = gradients(state, rows)
+        return E + rho * np.einsum("tk,tk->t", R[rows], R[rows]), g - rho * R[rows], x
+
+    def ridge_model(W):
+        return model(W) + rho * np.eye(K)
+
+    return ridge_energies, ridge_gradients, ridge_model
+
+
 class MeshIK:
     """Nonlinear blends of example meshes and MeshIK.
 
@@ -254,6 +293,7 @@ class MeshIK:
         self._g0 = np.ascontiguousarray(self.G.T @ (np.repeat(w, 2)[:, None] * Bs.transpose(0, 2, 1).reshape(-1, 3)))
         self._c_static = 2.0 * float(w[static].sum())
         self._systems = {}
+        self._ridge_scales = {}  # fixed vertex set -> the ridge's unit (solve's strength)
         self._blend_system = self._system(self.anchors_)
         self._local = threading.local()
 
@@ -383,11 +423,14 @@ class MeshIK:
         return np.linalg.lstsq(A, Y, rcond=None)[0].T
 
     def solve(self, control_ids, targets, w0=None, tol=1e-4, max_iter=30, refresh=None, chunk=16,
-              return_points=True, raise_on_failure=False, sequence=True, secant=True, threads=2):
+              return_points=True, raise_on_failure=False, sequence=True, secant=True, threads=2,
+              prior=None, strength=0.0):
         """MeshIK: weights and meshes whose control vertices sit exactly on the targets.
 
-        Minimises ``sum_t a_t ||D_t(x) - M_t(w) B_t||^2`` over ``x`` and ``w`` with
-        ``x[control_ids] = targets`` (hard) and the anchors fixed; Gauss-Newton on ``w``,
+        Minimises ``sum_t a_t ||D_t(x) - M_t(w) B_t||^2 + strength * h * ||w - prior||^2`` over
+        ``x`` and ``w`` with ``x[control_ids] = targets`` (hard) and the anchors fixed (the
+        second term, a ridge toward a per-frame prior, only with ``strength > 0``: see
+        ``strength``); Gauss-Newton on ``w``,
         each step eliminating ``x`` through the factored system (a K x K Schur complement),
         with step halving when the energy would rise (:mod:`lipsync.meshik.gauss_newton`). A
         frame stops when its step satisfies ``max|dw| <= tol * max(1, max|w|)``, or (after at
@@ -446,20 +489,36 @@ class MeshIK:
             without the GIL (the bookkeeping between them holds it). Each frame follows the
             same path whatever the number of threads and lanes: the results agree to
             round-off (matrix products of other widths).
+        prior : (T, K) float, optional
+            The weights the ridge pulls toward (e.g. the NNLS weights that made the targets);
+            default ``w0`` (or, without ``w0``, the linear least-squares start).
+        strength : float
+            Ridge strength (>= 0, dimensionless). The ridge's curvature is ``strength`` times
+            ``h``, the mean diagonal of the Gauss-Newton model (the K x K Schur complement,
+            half the Hessian of the eliminated energy) at equal weights ``1/K`` for this control
+            set (:meth:`ridge_scale`): at 1 the ridge is as stiff as an average weight direction
+            of the mesh energy, so a strength far below 1 leaves well-determined directions as
+            they are and only pins the flat ones (several examples that move the controls
+            alike). The scale depends on the mesh, examples and controls only, so a frame's
+            solution does not depend on the frames solved with it. 0 (default): the plain
+            MeshIK energy, evaluated exactly as without a prior.
 
         Returns
         -------
         MeshIKResult
+            Its ``energy`` is the energy minimised (with the ridge term when ``strength > 0``).
         """
+        strength = float(strength)
+        if not (np.isfinite(strength) and strength >= 0):
+            raise InputError(f"strength must be a finite number >= 0, got {strength}", self.name)
         with _single_threaded_blas():
             return self._solve(control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
-                               raise_on_failure, sequence, secant, threads)
+                               raise_on_failure, sequence, secant, threads, prior, strength)
 
-    def _solve(self, control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
-               raise_on_failure, sequence, secant, threads):
+    def _control_setup(self, control_ids):
+        """What the solves of one control set share: ``(ids, anchors, fixed_ids, system, D,
+        schur_init, DLD)`` (:meth:`_hessian` for the last three)."""
         n, K = self.n_vertices, self.n_examples
-        if refresh is None:
-            refresh = 10 if sequence else 5
         ids = np.asarray(control_ids)
         if ids.ndim != 1 or len(ids) == 0 or not np.issubdtype(ids.dtype, np.integer):
             raise InputError("control_ids must be a non-empty 1-D integer array", self.name)
@@ -473,6 +532,50 @@ class MeshIK:
         anchors = np.setdiff1d(self._user_anchors, ids)
         auto = self.auto_anchors_[~np.isin(self._label[self.auto_anchors_], self._label[ids])]
         anchors = np.union1d(anchors, auto)
+        fixed_ids = np.concatenate([anchors, ids])
+        system = self._system(fixed_ids)
+        D = np.zeros((K, len(fixed_ids), 3))
+        D[:, :len(anchors)] = self._anchor_delta(anchors)
+        DCf = D.transpose(1, 2, 0).reshape(len(fixed_ids), 3 * K)
+        # every frame's Schur right-hand sides start from the static triangles' part, less the
+        # fixed vertices' pull on the free ones (their rows only)
+        schur_init = np.repeat(self._g0[:, :, None], K, axis=2)
+        schur_init[system.free] -= (system.L_fC @ DCf).reshape(len(system.free), 3, K)
+        LCC = self.L[fixed_ids][:, fixed_ids]
+        DLD = np.einsum("ack,acl->kl", DCf.reshape(-1, 3, K), (LCC @ DCf).reshape(-1, 3, K))
+        return ids, anchors, fixed_ids, system, D, schur_init, DLD
+
+    def ridge_scale(self, control_ids):
+        """The unit of :meth:`solve`'s ridge ``strength``: the mean diagonal of the Gauss-Newton
+        model (the K x K Schur complement) at equal weights ``1/K`` with these controls.
+
+        Parameters
+        ----------
+        control_ids : (c,) int
+
+        Returns
+        -------
+        float
+            Energy units (mesh units squared times area) per squared weight.
+        """
+        with _single_threaded_blas():
+            return self._ridge_scale(self._control_setup(control_ids))
+
+    def _ridge_scale(self, setup):
+        ids, anchors, fixed_ids, system, D, schur_init, DLD = setup
+        key = tuple(fixed_ids.tolist())
+        if key not in self._ridge_scales:
+            K = self.n_examples
+            H = self._hessian(system, np.full((1, K), 1.0 / K), D, schur_init, DLD, fixed_ids)
+            self._ridge_scales[key] = float(np.trace(H[0]) / K)
+        return self._ridge_scales[key]
+
+    def _solve(self, control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
+               raise_on_failure, sequence, secant, threads, prior, strength):
+        n, K = self.n_vertices, self.n_examples
+        if refresh is None:
+            refresh = 10 if sequence else 5
+        ids, anchors, fixed_ids, system, D, schur_init, DLD = self._control_setup(control_ids)
         Yt = np.asarray(targets, dtype=np.float64)
         if Yt.ndim == 2:
             Yt = Yt[None]
@@ -483,19 +586,11 @@ class MeshIK:
         W = self.linear_weights(ids, Yt) if w0 is None else self._check_weights(w0).copy()
         if len(W) != T:
             raise InputError(f"w0 has {len(W)} frames, targets have {T}", self.name)
-
-        fixed_ids = np.concatenate([anchors, ids])
-        system = self._system(fixed_ids)
-        D = np.zeros((K, len(fixed_ids), 3))
-        D[:, :len(anchors)] = self._anchor_delta(anchors)
+        if strength > 0:
+            P = W.copy() if prior is None else self._check_weights(prior)
+            if len(P) != T:
+                raise InputError(f"prior has {len(P)} frames, targets have {T}", self.name)
         base = np.concatenate([self.rest_V[anchors][None].repeat(T, 0), Yt], axis=1)
-        DCf = D.transpose(1, 2, 0).reshape(len(fixed_ids), 3 * K)
-        # every frame's Schur right-hand sides start from the static triangles' part, less the
-        # fixed vertices' pull on the free ones (their rows only)
-        schur_init = np.repeat(self._g0[:, :, None], K, axis=2)
-        schur_init[system.free] -= (system.L_fC @ DCf).reshape(len(system.free), 3, K)
-        LCC = self.L[fixed_ids][:, fixed_ids]
-        DLD = np.einsum("ack,acl->kl", DCf.reshape(-1, 3, K), (LCC @ DCf).reshape(-1, 3, K))
 
         iters = np.zeros(T, dtype=np.int64)
         conv = np.zeros(T, dtype=bool)
@@ -531,6 +626,10 @@ class MeshIK:
 
         def model(Wn):
             return self._hessian(system, Wn, D, schur_init, DLD, fixed_ids)
+
+        if strength > 0:
+            rho = strength * self._ridge_scale((ids, anchors, fixed_ids, system, D, schur_init, DLD))
+            energies, gradients, model = with_ridge(energies, gradients, model, P, rho)
 
         def run(lanes):
             solve_lanes(lanes, W0, energies, gradients, model, tol, max_iter, refresh, secant, sequence, finish)

@@ -1,6 +1,7 @@
 rule crossmap:
-    """Per character, all training clips in one job (MeshIK is factored once): MeshIK
-    weights of every training frame (one NPZ, lipsync.crossmap) and summary metrics."""
+    """Per character, all training clips in one job and one MeshIK solve (factored once, the
+    frames in lanes over the job's threads): MeshIK weights of every training frame (one NPZ,
+    lipsync.crossmap) and summary metrics."""
     input:
         sculpts=f"{RESULTS}/characters/{{character}}/sculpts.npz",
         weights=expand(f"{RESULTS}/weights/{{clip}}.tsv", clip=CLIPS),
@@ -13,6 +14,8 @@ rule crossmap:
         character="{character}",
         code=code_hash("crossmap"),
         clips=CLIPS,
+        # the ridge strength and tolerance change the weights: a param re-keys the cache
+        settings=settings("crossmap"),
     threads: workflow.cores
     log:
         f"{RESULTS}/logs/crossmap/{{character}}.log",

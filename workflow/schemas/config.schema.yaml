@@ -117,6 +117,34 @@ properties:
     description: >
       characters to animate: "performer" (the actor's own face) or the path of a
       character YAML (see characters/ict_facekit/character.yaml)
+  crossmap:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: cross-mapping of the training frames onto each character (MeshIK, lipsync.crossmap)
+    properties:
+      regularisation:
+        type: number
+        minimum: 0
+        # NaN passes every ordered comparison, so it is caught as the one number valid under
+        # both `exclusiveMaximum: 0` and `minimum: 0`; infinity as the one at the float maximum
+        not: {anyOf: [{allOf: [{exclusiveMaximum: 0}, {minimum: 0}]}, {minimum: 1.7976931348623157e+308}]}
+        default: 0.01
+        description: >-
+          strength of the ridge that pulls each frame's MeshIK weights toward its NNLS weights,
+          relative to the mean curvature of the mesh energy (lipsync.meshik.MeshIK.solve,
+          `strength`). Near-duplicate sculpts (several closed mouths) leave directions in which
+          the mesh energy barely changes; the ridge makes the weights unique there and leaves
+          well-determined directions nearly as they are. 0 is the seed's plain MeshIK energy.
+          The default was chosen by the held-out animation quality on GRID with the ICT head.
+      tol:
+        type: number
+        exclusiveMinimum: 0
+        not: {anyOf: [{allOf: [{exclusiveMaximum: 0}, {minimum: 0}]}, {minimum: 1.7976931348623157e+308}]}
+        default: 0.0001
+        description: >-
+          Gauss-Newton step tolerance of MeshIK (largest weight change, relative); the tests
+          check its meshes against a tight solve of the same energy on ICT frames
   utterances:
     type: object
     additionalProperties: false
