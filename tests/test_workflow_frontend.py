@@ -40,6 +40,15 @@ def test_config_breaking_the_schema_names_the_key(tmp_path):
     assert "max_gap" in proc.stdout and "minimum" in proc.stdout
 
 
+@pytest.mark.parametrize("value", ["-0.1", ".nan", ".inf"])
+def test_crossmap_regularisation_negative_or_not_finite_is_rejected(tmp_path, value):
+    config = tmp_path / "bad.yaml"
+    config.write_text(f"crossmap:\n  regularisation: {value}\n")
+    proc = run_snakemake(tmp_path, "-n", config_file=config, check=False)
+    assert proc.returncode != 0
+    assert "regularisation" in proc.stdout
+
+
 def test_unknown_config_key_is_rejected(tmp_path):
     config = tmp_path / "bad.yaml"
     config.write_text("trackng:\n  max_gap: 2\n")

@@ -1,7 +1,7 @@
 """Benchmark cross-mapping on the real workload: ``python -m lipsync.bench crossmap [options]``.
 
 ``python -m lipsync.bench crossmap [--results DIR] [--character NAME] [--clips N] [--threads N]
-[--tol T] [--regularisation S] [--tight-frames N] [--seed-settings]``
+[--tol T] [--regularisation S] [--tight-frames N] [--seed-settings] [--quality S ...] [--every N]``
 
 Reads a finished workflow run in ``DIR`` (default ``results``; for GRID s1 the run of
 ``examples/grid_s1.yaml``, see the README): the NNLS weights of its training clips
@@ -19,7 +19,9 @@ fresh Schur complement each iteration, ``tol=1e-9``); the fast weights' meshes (
 Poisson solve at those weights) are compared with the tight solution's meshes (cm on the ICT
 head) and weights. ``--seed-settings`` also runs the previous workflow settings on the same
 clips back to back (clip by clip, ``tol=1e-6``, no ridge) for comparison. Writes
-``results/bench/crossmap.json`` (through ``python -m lipsync.bench``). Without the inputs it
+``results/bench/crossmap.json`` (through ``python -m lipsync.bench``). ``--quality S ...``
+cross-maps the clips at each ridge strength and scores the held-out quality of the mouth models
+trained on them (:func:`quality_by_strength`): how the default strength is chosen. Without the inputs it
 stops and says which files are missing and how to make them.
 """
 
@@ -110,6 +112,58 @@ def tight_distance(ik, sculpts, clip_weights, fast, n_frames, regularisation, th
                                                           / np.median(tight.energy))}
 
 
+QUALITY_METRICS = ("lve_mm2", "opening_corr", "landmark_error", "bilabial_closure", "character_lve_mm2",
+                   "weight_rmse")
+LINKED = ("alignment", "frames", "keyshapes", "characters")
+
+
+def quality_by_strength(results, character, paths, clip_weights, strengths, every, threads, tol):
+    """Held-out animation quality of the models trained on cross-mapped weights, per strength.
+
+    For each ridge strength the clips are cross-mapped (as the workflow does) and
+    :func:`lipsync.bench.quality` scores the models fitted on them: every ``every``-th clip
+    held out, the rest trained on (the project's config's model settings). The run's other
+    inputs (alignment, frames, key-shapes, sculpts) are linked into a scratch folder beside the
+    new cross-mapping. ``lve_mm2``, ``opening_corr``, ``landmark_error`` and
+    ``bilabial_closure`` compare with the actor's tracked landmarks, the same for every
+    strength; ``character_lve_mm2`` and ``weight_rmse`` with each strength's own cross-mapped
+    weights of the held-out clips.
+    """
+    import tempfile
+
+    from lipsync import crossmap as cm
+    from lipsync.bench.quality import _character, _config_models
+
+    settings, _ = _config_models(Path(__file__).resolve().parents[2] / "config.yaml")
+    settings = {k: v for k, v in settings.items() if isinstance(v, dict)}
+    sculpts_path = Path(results) / "characters" / character / "sculpts.npz"
+    times = [load_times(p) for p in paths]
+    out = {"every": every, "clips": len(paths), "metrics_of": ["context", "ezzat", "measured"], "by_strength": {}}
+    for strength in strengths:
+        mapped, timing = _timed(lambda: cm.crossmap_clips(sculpts_path, clip_weights, threads=threads, tol=tol,
+                                                          regularisation=strength))
+        with tempfile.TemporaryDirectory() as scratch:
+            scratch = Path(scratch)
+            for name in LINKED:
+                (scratch / name).symlink_to(Path(results).resolve() / name)
+            (scratch / "crossmap" / character).mkdir(parents=True)
+            cm.save_crossmap(scratch / "crossmap" / character / "crossmap.npz", [p.stem for p in paths], times, mapped)
+            doc = _character(scratch, character, every, settings)
+        row = {"crossmap": _rates(mapped, timing), "n_train": doc["n_train"], "n_held_out": doc["n_held_out"]}
+        for method in out["metrics_of"]:
+            values = doc["methods"].get(method, {})
+            row[method] = {k: values.get(k) for k in QUALITY_METRICS}
+        out["by_strength"][str(strength)] = row
+        print(f"[quality strength={strength}] {row}", flush=True)
+    return out
+
+
+def load_times(path):
+    from lipsync.blendfit import load_weights
+
+    return load_weights(path)[0]["time"].to_numpy(float)
+
+
 def main(argv=None):
     from lipsync import crossmap as cm
     from lipsync.blendfit import load_weights
@@ -125,6 +179,10 @@ def main(argv=None):
     ap.add_argument("--tight-frames", type=int, default=48)
     ap.add_argument("--seed-settings", action="store_true",
                     help="also run the previous settings (clip by clip, tol 1e-6, no ridge)")
+    ap.add_argument("--quality", type=float, nargs="*", default=None, metavar="STRENGTH",
+                    help="also score the held-out quality of models trained on the clips cross-mapped at "
+                         "each of these ridge strengths")
+    ap.add_argument("--every", type=int, default=5, help="with --quality: hold out every N-th clip")
     args = ap.parse_args(argv)
     paths, sculpts_path = inputs(args.results, args.character)
     paths = pick(paths, args.clips)
@@ -156,5 +214,8 @@ def main(argv=None):
         out["vs_tight"] = tight_distance(ik, sculpts, clip_weights, fast, args.tight_frames, args.regularisation,
                                          args.threads)
         print(f"[tight] {out['vs_tight']}", flush=True)
+    if args.quality:
+        out["quality"] = quality_by_strength(args.results, args.character, paths, clip_weights, args.quality,
+                                             args.every, args.threads, args.tol)
     out["load_average_end"] = list(os.getloadavg())
     return out
