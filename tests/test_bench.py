@@ -38,3 +38,26 @@ def test_all_stops_at_once_without_the_shared_data(tmp_path, monkeypatch):
     monkeypatch.setenv("LIPSYNC_DATA", str(tmp_path / "nowhere"))
     with pytest.raises(SystemExit, match="set LIPSYNC_DATA"):
         _with_inputs([("frontend", [])])
+
+
+def test_crossmap_benchmark_without_a_finished_run_stops_with_a_message(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "lipsync.bench", "crossmap", "--results", str(tmp_path)],
+                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert f"missing {tmp_path}/characters/ict_facekit/sculpts.npz, {tmp_path}/weights/*.tsv" in proc.stdout
+    assert "examples/grid_s1.yaml" in proc.stdout
+    assert not (tmp_path / "results" / "bench" / "crossmap.json").exists()
+
+
+def test_all_leaves_the_crossmap_benchmark_out_without_a_finished_run(tmp_path, monkeypatch, grid_dir, ict_dir):
+    from lipsync.bench.__main__ import _with_inputs
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results" / "frames").mkdir(parents=True)
+    (tmp_path / "results" / "frames" / "clip.npz").write_bytes(b"")
+    assert _with_inputs([("meshik", []), ("crossmap", []), ("usd", [])]) == [("meshik", []), ("usd", [])]
+    (tmp_path / "results" / "weights").mkdir()
+    (tmp_path / "results" / "weights" / "clip.tsv").write_text("frame\tw_0\n")
+    (tmp_path / "results" / "characters" / "ict_facekit").mkdir(parents=True)
+    (tmp_path / "results" / "characters" / "ict_facekit" / "sculpts.npz").write_bytes(b"")
+    assert _with_inputs([("crossmap", [])]) == [("crossmap", [])]

@@ -40,7 +40,8 @@ def main(argv=None):
 def _with_inputs(plan):
     """The plan of ``all``, made runnable on a fresh clone: stop at once if the shared data
     is missing; if the frame files the keyshapes benchmark reads are missing, the frontend
-    benchmark (which tracks clips anyway) runs on every GRID clip and writes them first."""
+    benchmark (which tracks clips anyway) runs on every GRID clip and writes them first; without
+    a finished run with the ICT head in ``results`` the crossmap benchmark is left out."""
     from pathlib import Path
 
     from lipsync.bench import data_dir
@@ -50,6 +51,13 @@ def _with_inputs(plan):
     if missing:
         raise SystemExit(f"the benchmarks read the shared data, not found: {', '.join(missing)} "
                          "(set LIPSYNC_DATA to the folder holding grid_s1 and ict_facekit)")
+    from lipsync.bench.crossmap import missing_inputs
+
+    missing = missing_inputs("results", "ict_facekit")
+    if missing and any(n == "crossmap" for n, _ in plan):
+        print(f"skipping the crossmap benchmark: it reads a finished workflow run, missing {', '.join(missing)}",
+              file=sys.stderr)
+        plan = [(n, args) for n, args in plan if n != "crossmap"]
     frames = Path("results/frames")
     if not any(frames.glob("*.npz")):
         print(f"{frames} holds no frame files: running `{MAKE_FRAMES}` first (the keyshapes and quality "

@@ -35,13 +35,20 @@ import numpy as np
 TIGHT = dict(sequence=False, secant=False, refresh=1, tol=1e-9, max_iter=200)
 
 
+def missing_inputs(results, character):
+    """What of a finished run the benchmark reads is missing in ``results`` (list of str)."""
+    results = Path(results)
+    sculpts = results / "characters" / character / "sculpts.npz"
+    return ([str(sculpts)] if not sculpts.is_file() else []) + \
+        ([str(results / "weights" / "*.tsv")] if not any((results / "weights").glob("*.tsv")) else [])
+
+
 def inputs(results, character):
     """The weights TSVs (sorted) and the sculpts NPZ of a finished run; SystemExit if missing."""
+    missing = missing_inputs(results, character)
     results = Path(results)
     sculpts = results / "characters" / character / "sculpts.npz"
     weights = sorted((results / "weights").glob("*.tsv"))
-    missing = ([str(sculpts)] if not sculpts.is_file() else []) + \
-        ([str(results / "weights" / "*.tsv")] if not weights else [])
     if missing:
         raise SystemExit(
             f"crossmap benchmark: missing {', '.join(missing)}; it reads a finished workflow run: make one "
