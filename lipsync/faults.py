@@ -109,8 +109,11 @@ class Run:
 
 
 def _write_config(path, sentences, preview_size):
+    # the performer alone: the ICT head of the default run goes through the same rules and
+    # would only lengthen every killed run
     path.write_text(f"demo: {{sentences: {int(sentences)}}}\n"
-                    f"preview: {{width: {int(preview_size)}, height: {int(preview_size)}}}\n")
+                    f"preview: {{width: {int(preview_size)}, height: {int(preview_size)}}}\n"
+                    "characters: [performer]\n")
 
 
 def reference_run(root, sentences, cores, preview_size=512):

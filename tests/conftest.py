@@ -16,6 +16,9 @@ def _shared_data():
 
 
 SHARED_DATA = _shared_data()
+# the workflows the tests run in other folders (snapshots, temporary working directories) read
+# the default config's ICT head from here too (characters/ict_facekit/character.yaml)
+os.environ.setdefault("LIPSYNC_DATA", str(SHARED_DATA))
 GRID_DIR = SHARED_DATA / "grid_s1"
 ICT_DIR = SHARED_DATA / "ict_facekit"
 

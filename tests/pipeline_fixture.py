@@ -24,7 +24,8 @@ import pytest
 from workflow_helpers import REPO, run_snakemake
 
 #: What the snapshot holds: the workflow and the library it imports.
-SNAPSHOT = ("Snakefile", "config.yaml", "workflow", "profiles", "lipsync", "player")
+# characters/: the default config's ICT head (its data through LIPSYNC_DATA, conftest)
+SNAPSHOT = ("Snakefile", "config.yaml", "workflow", "profiles", "lipsync", "player", "characters")
 CHARACTER = "actor"
 N_SENTENCES = 3
 GRID_CLIP = "bbaf2n"

@@ -53,7 +53,8 @@ def cluster():
 
 def _run(work, profile, *args, env=None):
     work.mkdir(parents=True)
-    (work / "config.yaml").write_text(f"demo: {{sentences: {SENTENCES}}}\n")
+    # the performer alone: the cluster path is the same for the ICT head of the default run
+    (work / "config.yaml").write_text(f"demo: {{sentences: {SENTENCES}}}\ncharacters: [performer]\n")
     full_env = dict(os.environ, SNAKEMAKE_OUTPUT_CACHE=str(work / "cache"), **(env or {}))
     cmd = [str(SNAKEMAKE), "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
            "--profile", str(REPO / "profiles" / profile), "--configfile", str(work / "config.yaml"), *args]

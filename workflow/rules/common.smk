@@ -92,7 +92,19 @@ def frames_manifest(batch):
 # ---------------------------------------------------------------- characters
 from lipsync.characters import character_drafting, character_files, character_name
 
-CHARACTERS = {character_name(spec): spec for spec in config["characters"]}
+
+
+def character_spec(spec):
+    """A character of the config: "performer", or a character folder or YAML path, relative to
+    the working directory, else (the project's own, e.g. characters/ict_facekit of the
+    default config) to the project folder, so a run in another directory finds it too."""
+    if spec == "performer" or os.path.isabs(spec) or os.path.exists(spec):
+        return spec
+    own = os.path.join(workflow.basedir, spec)
+    return own if os.path.exists(own) else spec
+
+
+CHARACTERS = {character_name(spec): spec for spec in map(character_spec, config["characters"])}
 ARKIT_CHARACTERS = [name for name, spec in CHARACTERS.items() if character_drafting(spec) == "arkit"]
 
 
