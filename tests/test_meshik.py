@@ -554,14 +554,16 @@ def test_ridge_makes_a_flat_valley_unique():
     assert_allclose(diff, prior[0, 1] - prior[0, 2], atol=1e-6)
 
 
-def test_ridge_scale_is_the_mean_diagonal_of_the_model(rotated_grid):
+def test_ridge_scale_is_the_mean_curvature_of_the_shape_directions(rotated_grid):
     V, F, X, origin, mk = rotated_grid
     controls = np.array([3, 17, 30, 44, 58])
     setup = mk._control_setup(controls)
     _, _, fixed, system, D, schur_init, DLD = setup
     H = mk._hessian(system, np.full((1, 4), 0.25), D, schur_init, DLD, fixed)[0]
-    assert_allclose(mk.ridge_scale(controls), np.trace(H) / 4, rtol=1e-12)
-    assert mk.ridge_scale(controls) > 0
+    # the mean of the model's curvatures along an orthonormal basis of the zero-sum directions
+    basis = np.linalg.qr(np.eye(4) - 0.25)[0][:, :3]
+    assert_allclose(np.sum(basis * (H @ basis), axis=0).mean(), mk.ridge_scale(controls), rtol=1e-10)
+    assert 0 < mk.ridge_scale(controls) < np.trace(H) / 4
 
 
 @pytest.mark.parametrize("strength", [-1e-3, np.nan, np.inf])

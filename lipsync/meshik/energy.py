@@ -494,14 +494,15 @@ class MeshIK:
             default ``w0`` (or, without ``w0``, the linear least-squares start).
         strength : float
             Ridge strength (>= 0, dimensionless). The ridge's curvature is ``strength`` times
-            ``h``, the mean diagonal of the Gauss-Newton model (the K x K Schur complement,
+            ``h``, the mean curvature of the Gauss-Newton model (the K x K Schur complement,
             half the Hessian of the eliminated energy) at equal weights ``1/K`` for this control
-            set (:meth:`ridge_scale`): at 1 the ridge is as stiff as an average weight direction
-            of the mesh energy, so a strength far below 1 leaves well-determined directions as
-            they are and only pins the flat ones (several examples that move the controls
-            alike). The scale depends on the mesh, examples and controls only, so a frame's
-            solution does not depend on the frames solved with it. 0 (default): the plain
-            MeshIK energy, evaluated exactly as without a prior.
+            set over the directions that change the shape, not the weights' sum
+            (:meth:`ridge_scale`): at 1 the ridge is as stiff as an average shape direction of
+            the mesh energy, so a strength far below 1 leaves well-determined directions nearly
+            as they are and pins the flat ones (several examples that move the controls alike).
+            The scale depends on the mesh, examples and controls only, so a frame's solution
+            does not depend on the frames solved with it. 0 (default): the plain MeshIK energy,
+            evaluated exactly as without a prior.
 
         Returns
         -------
@@ -546,8 +547,16 @@ class MeshIK:
         return ids, anchors, fixed_ids, system, D, schur_init, DLD
 
     def ridge_scale(self, control_ids):
-        """The unit of :meth:`solve`'s ridge ``strength``: the mean diagonal of the Gauss-Newton
-        model (the K x K Schur complement) at equal weights ``1/K`` with these controls.
+        """The unit of :meth:`solve`'s ridge ``strength``: the mean curvature of the Gauss-Newton
+        model (the K x K Schur complement) at equal weights ``1/K`` with these controls, over
+        the directions that keep the weights' sum (``trace(P H P) / (K - 1)``, ``P = I - 1
+        1^T / K``; with one example, ``H`` itself).
+
+        The direction that scales all weights together scales the whole mesh's deformation
+        gradients, static triangles included, and on a head is orders of magnitude stiffer than
+        the directions that change the shape (on the ICT head with 20 sculpts about 20 times
+        the mean diagonal): a unit that included it would make any useful strength pin the
+        shape directions to the prior.
 
         Parameters
         ----------
@@ -566,8 +575,12 @@ class MeshIK:
         key = tuple(fixed_ids.tolist())
         if key not in self._ridge_scales:
             K = self.n_examples
-            H = self._hessian(system, np.full((1, K), 1.0 / K), D, schur_init, DLD, fixed_ids)
-            self._ridge_scales[key] = float(np.trace(H[0]) / K)
+            H = self._hessian(system, np.full((1, K), 1.0 / K), D, schur_init, DLD, fixed_ids)[0]
+            if K == 1:
+                self._ridge_scales[key] = float(H[0, 0])
+            else:
+                P = np.eye(K) - 1.0 / K
+                self._ridge_scales[key] = float(np.trace(P @ H @ P) / (K - 1))
         return self._ridge_scales[key]
 
     def _solve(self, control_ids, targets, w0, tol, max_iter, refresh, chunk, return_points,
