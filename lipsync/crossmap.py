@@ -50,10 +50,13 @@ def build_meshik(sculpts_file):
 TOL = 1e-4
 
 #: Default ridge strength of cross-mapping (:meth:`lipsync.meshik.MeshIK.solve`'s ``strength``,
-#: relative to the mean curvature of the mesh energy); chosen by the held-out quality of the
-#: lines synthesised from the cross-mapped weights (``python -m lipsync.bench crossmap`` and
-#: ``quality``; the workflow's config key ``crossmap.regularisation``).
-REGULARISATION = 1e-2
+#: relative to the mean curvature of the mesh energy's shape directions); chosen by the
+#: held-out quality of the mouth models trained on the cross-mapped weights (``python -m
+#: lipsync.bench crossmap --quality``, GRID onto the ICT head): the smallest strengths left the
+#: flat directions to the solver, and the models fitted on them were worse; from about 1 on the
+#: quality no longer changed, and a stronger ridge converges in fewer iterations. The
+#: workflow's config key is ``crossmap.regularisation``.
+REGULARISATION = 10.0
 
 
 #: Lanes of the cross-mapping solve (:meth:`lipsync.meshik.MeshIK.solve`, ``chunk * threads``):

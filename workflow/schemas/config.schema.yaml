@@ -129,14 +129,15 @@ properties:
         # NaN passes every ordered comparison, so it is caught as the one number valid under
         # both `exclusiveMaximum: 0` and `minimum: 0`; infinity as the one at the float maximum
         not: {anyOf: [{allOf: [{exclusiveMaximum: 0}, {minimum: 0}]}, {minimum: 1.7976931348623157e+308}]}
-        default: 0.01
+        default: 10.0
         description: >-
           strength of the ridge that pulls each frame's MeshIK weights toward its NNLS weights,
-          relative to the mean curvature of the mesh energy (lipsync.meshik.MeshIK.solve,
-          `strength`). Near-duplicate sculpts (several closed mouths) leave directions in which
-          the mesh energy barely changes; the ridge makes the weights unique there and leaves
-          well-determined directions nearly as they are. 0 is the seed's plain MeshIK energy.
-          The default was chosen by the held-out animation quality on GRID with the ICT head.
+          relative to the mean curvature of the mesh energy along the directions that change
+          the shape (lipsync.meshik.MeshIK.solve, `strength`). Near-duplicate sculpts (several
+          closed mouths) leave directions in which the mesh energy barely changes; the ridge
+          makes the weights unique there. 0 is the seed's plain MeshIK energy. The default was
+          chosen by the held-out animation quality on GRID with the ICT head (python -m
+          lipsync.bench crossmap --quality).
       tol:
         type: number
         exclusiveMinimum: 0
