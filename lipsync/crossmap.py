@@ -98,7 +98,7 @@ def nnls_prior(nnls_weights, neutral_index):
 
 
 def crossmap_weights(ik, sculpts_file, nnls_weights, tol=TOL, max_iter=30, threads=1,
-                     regularisation=REGULARISATION, return_points=False):
+                     regularisation=REGULARISATION):
     """MeshIK weights of every frame of one clip, or of many clips stacked.
 
     Parameters
@@ -123,8 +123,6 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=TOL, max_iter=30, threa
         include near-duplicates (several closed mouths), which leave flat valleys in the mesh
         energy where the weights are barely determined; the ridge makes them unique. 0: the
         seed's plain MeshIK energy.
-    return_points : bool
-        Also return the solved meshes (``points`` (T, n, 3), NaN where invalid).
 
     Returns
     -------
@@ -147,23 +145,19 @@ def crossmap_weights(ik, sculpts_file, nnls_weights, tol=TOL, max_iter=30, threa
         "control_error": np.full(T, np.nan),
         "nnls_change": np.full(T, np.nan),
     }
-    if return_points:
-        out["points"] = np.full((T, ik.n_vertices, 3), np.nan)
     if not valid.any():
         return out
     controls = sculpts_file["controls"]
     neutral = int(sculpts_file["neutral_index"])
     targets = control_targets(W[valid], sculpts_file["sculpts"], controls, neutral)
     threads = _threads(threads)
-    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=return_points,
+    result = ik.solve(controls, targets, w0=W[valid], tol=tol, max_iter=max_iter, return_points=False,
                       threads=threads, chunk=LANES // threads, prior=nnls_prior(W[valid], neutral),
                       strength=regularisation)
     out["weights"][valid] = result.weights
     out["iterations"][valid] = result.iterations
     out["control_error"][valid] = result.control_error
     out["nnls_change"][valid] = np.abs(result.weights - W[valid]).max(axis=1)
-    if return_points:
-        out["points"][valid] = result.points
     return out
 
 
