@@ -115,7 +115,7 @@ def test_context_model_variance_scaling(training):
     assert np.all(scaled.spread_scale_ > 1) and np.all(scaled.phone_spread_scale_ > 1)
 
 
-@pytest.mark.parametrize("closure", [-0.1, 1.5, "yes"])
+@pytest.mark.parametrize("closure", [-0.1, 1.5, "yes", True])
 def test_context_model_closure_must_lie_in_0_1(training, closure):
     with pytest.raises(InputError, match="closure must be a number in \\[0, 1\\]"):
         ContextModel(**FAST, closure=closure).fit(*training)

@@ -81,9 +81,9 @@ class ContextModel(MouthModel):
     alpha : float or "auto"
         Ridge strength on standardised features.
     smoothing : float or "auto"
-        σ (s) of the Gaussian smoothing of the output. None by default: the cross-validated
-        weight error barely prefers a light smoothing, while the unsmoothed output already
-        moves less than the actor's mouth (the bench's ``smoothness`` below 1).
+        σ (s) of the Gaussian smoothing of the output; 0 (none) by default: the
+        cross-validated weight error barely prefers a light smoothing, while the unsmoothed
+        output already moves less than the actor's mouth (the bench's ``smoothness`` below 1).
     offset : float or "auto"
         Lag of the mouth behind the sound (s), :mod:`lipsync.models.base`.
     variance_scaling : bool
@@ -128,8 +128,8 @@ class ContextModel(MouthModel):
 
     def __init__(self, phone_window=(-0.4, 0.4), phone_step=0.04, audio=True, audio_window=(-0.1, 0.1),
                  audio_step=0.02, n_mels=40, alpha="auto", smoothing=0.0, offset="auto",
-                 variance_scaling=True, closure=1.0, alpha_grid=DEFAULT_ALPHA_GRID, smoothing_grid=DEFAULT_SMOOTHING_GRID,
-                 offset_grid=DEFAULT_OFFSET_GRID, n_folds=5):
+                 variance_scaling=True, closure=1.0, alpha_grid=DEFAULT_ALPHA_GRID,
+                 smoothing_grid=DEFAULT_SMOOTHING_GRID, offset_grid=DEFAULT_OFFSET_GRID, n_folds=5):
         self.phone_window = phone_window
         self.phone_step = phone_step
         self.audio = audio
@@ -185,7 +185,7 @@ class ContextModel(MouthModel):
             raise InputError(f"alpha must be > 0, got {self.alpha}")
         if self.smoothing != "auto" and not float(self.smoothing) >= 0:
             raise InputError(f"smoothing must be >= 0, got {self.smoothing}")
-        if not (isinstance(self.closure, (int, float)) and 0 <= self.closure <= 1):
+        if isinstance(self.closure, bool) or not (isinstance(self.closure, (int, float)) and 0 <= self.closure <= 1):
             raise InputError(f"closure must be a number in [0, 1], got {self.closure!r}")
         self._offsets()
 
