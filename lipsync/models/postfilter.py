@@ -12,8 +12,9 @@ regression's smoothing and before the weights are made non-negative and summing 
 - **Bilabial closure** (:func:`closed_pose`, :func:`closure_gate`, :func:`close_lips`): over
   each /p b m/ phone the weights are blended toward the mean weights of the training frames at
   the middle of a bilabial (the closed pose), with a gate that is 0 at the phone's edges,
-  rises over its first and last tenth and is ``strength`` in between. The lips of a speaker close for every /p b m/;
-  a per-frame regression averages that closure with the open neighbours and loses it.
+  rises over its first and last tenth and is ``strength`` in between. The lips of a speaker
+  close for every /p b m/; a per-frame regression averages that closure with the open
+  neighbours and loses it.
 
 Times here are the sound's: the model's offset is applied before (:mod:`lipsync.models.base`).
 """
