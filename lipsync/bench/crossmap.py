@@ -124,7 +124,7 @@ QUALITY_METRICS = ("lve_mm2", "opening_corr", "landmark_error", "bilabial_closur
 LINKED = ("alignment", "frames", "keyshapes", "characters")
 
 
-def quality_by_strength(results, character, paths, clip_weights, strengths, every, threads, tol):
+def quality_by_strength(results, character, paths, times, clip_weights, strengths, every, threads, tol):
     """Held-out animation quality of the models trained on cross-mapped weights, per strength.
 
     For each ridge strength the clips are cross-mapped (as the workflow does) and
@@ -144,7 +144,6 @@ def quality_by_strength(results, character, paths, clip_weights, strengths, ever
     settings, _ = _config_models(Path(__file__).resolve().parents[2] / "config.yaml")
     settings = {k: v for k, v in settings.items() if isinstance(v, dict)}
     sculpts_path = Path(results) / "characters" / character / "sculpts.npz"
-    times = [load_times(p) for p in paths]
     out = {"every": every, "clips": len(paths), "metrics_of": ["context", "ezzat", "measured"], "by_strength": {}}
     for strength in strengths:
         mapped, timing = _timed(lambda: cm.crossmap_clips(sculpts_path, clip_weights, threads=threads, tol=tol,
@@ -163,12 +162,6 @@ def quality_by_strength(results, character, paths, clip_weights, strengths, ever
         out["by_strength"][str(strength)] = row
         print(f"[quality strength={strength}] {row}", flush=True)
     return out
-
-
-def load_times(path):
-    from lipsync.blendfit import load_weights
-
-    return load_weights(path)[0]["time"].to_numpy(float)
 
 
 def main(argv=None):
@@ -193,7 +186,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     paths, sculpts_path = inputs(args.results, args.character)
     paths = pick(paths, args.clips)
-    clip_weights = [load_weights(p)[1] for p in paths]
+    tables = [load_weights(p) for p in paths]
+    times = [table["time"].to_numpy(float) for table, _ in tables]
+    clip_weights = [W for _, W in tables]
     sculpts = load_sculpts(sculpts_path)
     out = {"results": str(Path(args.results).resolve()), "character": args.character,
            "clips": [p.stem for p in paths], "key_shapes": int(len(sculpts["sculpts"])),
@@ -222,7 +217,7 @@ def main(argv=None):
                                          args.threads)
         print(f"[tight] {out['vs_tight']}", flush=True)
     if args.quality:
-        out["quality"] = quality_by_strength(args.results, args.character, paths, clip_weights, args.quality,
+        out["quality"] = quality_by_strength(args.results, args.character, paths, times, clip_weights, args.quality,
                                              args.every, args.threads, args.tol)
     out["load_average_end"] = list(os.getloadavg())
     return out
