@@ -20,6 +20,9 @@ head-pose-free canonical landmarks (T, 478, 3) in canonical centimetres
     Over /p b m/ phones, the share in which the predicted lips close among those in which
     the tracked lips close (:func:`closed_phones`: inner-lip opening below
     :data:`CLOSED_FRACTION` of the mouth width in the phone's narrowest frame).
+``lip_weight_metric``
+    Not a score: the (K, K) matrix that turns a weight difference into the mean squared
+    lip-landmark distance, the loss of the sequence model.
 ``roughness`` (the ``smoothness`` ratio in the tables)
     Mean absolute second difference of the opening curve; the ratio predicted / tracked is
     1 for a mouth as lively as the actor's, ≪ 1 over-smoothed, ≫ 1 jittery.
@@ -118,6 +121,38 @@ def reconstruct_landmarks(weights, keyshape_canonical, ids=None, neutral_index=N
         return np.einsum("tk,knd->tnd", weights, L)
     base = L[int(neutral_index)]
     return base + np.einsum("tk,knd->tnd", weights, L - base)
+
+
+def lip_weight_metric(keyshape_canonical, lip_ids, neutral_index=None, mm_per_unit=10.0):
+    """The (K, K) metric G under which weight differences read as lip-landmark distances.
+
+    For two blends w and v of the key-shapes (:func:`reconstruct_landmarks`),
+    (w − v) G (w − v)ᵀ is the mean over the lip landmarks of their squared distance, in mm².
+    The sequence model minimises it (:mod:`lipsync.models.sequence`).
+
+    Parameters
+    ----------
+    keyshape_canonical : ndarray, (K, 478, 3)
+        Canonical landmarks of the key-shapes (cm).
+    lip_ids : array_like of int
+        The lip landmarks (e.g. :data:`lipsync.landmarks.LIPS`).
+    neutral_index : int, optional
+        Neutral key-shape (differences from it; the plain sum if None).
+    mm_per_unit : float
+        Millimetres per landmark unit.
+
+    Returns
+    -------
+    ndarray, (K, K)
+        Symmetric positive semi-definite.
+    """
+    L = np.asarray(keyshape_canonical, dtype=float)
+    ids = np.asarray(lip_ids, dtype=int)
+    if L.ndim != 3 or not len(ids):
+        raise InputError(f"key-shape landmarks {L.shape} and {len(ids)} lip ids make no metric")
+    L = L[:, ids]
+    D = (L if neutral_index is None else L - L[int(neutral_index)]).reshape(len(L), -1)
+    return float(mm_per_unit) ** 2 * (D @ D.T) / len(ids)
 
 
 def landmark_error(pred_w, keyshape_canonical, tracked_canonical, ids, interocular, neutral_index=None):

@@ -85,10 +85,10 @@ def test_close_lips_reaches_the_pose_at_the_middle_and_nothing_outside():
 
 @pytest.fixture(scope="module")
 def training():
-    from test_models import _synthetic_clip
+    from model_fixtures import synthetic_clip
 
     rng = np.random.default_rng(11)
-    clips = [_synthetic_clip(rng) for _ in range(8)]
+    clips = [synthetic_clip(rng) for _ in range(8)]
     return [c[0] for c in clips], [c[1] for c in clips]
 
 

@@ -109,8 +109,11 @@ def cv_rmse(squared_error, count):
     return np.sqrt(np.divide(squared_error, count, out=np.full(np.shape(squared_error), np.nan), where=count > 0))
 
 
-def check_training(lines, targets):
+def check_training(lines, targets, audio_for=None):
     """Validate training data: as many lines as targets, each target ``(times (T,), weights (T, K))``.
+
+    ``audio_for`` names a model that reads audio (e.g. ``"context"``): every line must then
+    carry audio.
 
     Returns
     -------
@@ -120,7 +123,8 @@ def check_training(lines, targets):
     ------
     InputError
         Fewer than 2 clips, mismatched counts, a malformed target (named by its line), K
-        differing between clips, or no valid frame at all.
+        differing between clips, no valid frame at all, or a line without audio for a model
+        that reads audio (named).
     """
     lines, targets = list(lines), list(targets)
     if len(lines) != len(targets):
@@ -141,6 +145,9 @@ def check_training(lines, targets):
             k = weights.shape[1]
         elif weights.shape[1] != k:
             raise InputError(f"weights have {weights.shape[1]} dimensions, other clips {k}", line.id)
+        if audio_for is not None and line.audio is None:
+            raise InputError(f"the {audio_for} model uses audio (audio: true), but this training clip has none",
+                             line.id)
         out.append((line, times, weights, np.isfinite(weights).all(axis=1)))
     if not any(v.any() for *_, v in out):
         raise InputError("no training frame has finite weights")
@@ -151,6 +158,8 @@ class MouthModel(BaseEstimator):
     """Base class: offset handling, output normalisation, the predict entry points."""
 
     kind = None
+    #: Whether ``fit`` takes a ``metric`` of the weight error (:func:`lipsync.models.fit_model`).
+    takes_metric = False
 
     def _check_fitted(self):
         if not hasattr(self, "offset_"):

@@ -37,19 +37,66 @@ import numpy as np
 
 from lipsync.errors import InputError
 from lipsync.models.base import MouthModel, check_training, cv_rmse, fold_of, normalize_weights
-from lipsync.models.postfilter import close_lips, closed_pose, scale_spread, spread_scale
+from lipsync.models.postfilter import check_closure, close_lips, closed_pose, scale_spread, spread_scale
 
 DEFAULT_ALPHA_GRID = tuple(float(v) for v in np.logspace(0, 4, 9))
 DEFAULT_OFFSET_GRID = (-0.04, -0.02, 0.0, 0.02, 0.04)
 DEFAULT_SMOOTHING_GRID = (0.0, 0.02, 0.03, 0.04, 0.06)
 
 
-def _window(bounds, step):
+def window_offsets(bounds, step):
+    """Offsets (s) every ``step`` from ``bounds[0]`` to ``bounds[1]``, through 0."""
     lo, hi = (float(b) for b in bounds)
     step = float(step)
     if not (step > 0 and lo <= 0 <= hi):
         raise InputError(f"window {bounds!r} must contain 0 and step {step!r} must be positive")
     return np.round(np.arange(np.ceil(lo / step - 1e-9), np.floor(hi / step + 1e-9) + 1) * step, 6)
+
+
+def frame_features(line, times, phone_offsets, audio_offsets, n_mels, audio_cache=None, model="context"):
+    """Phone context and audio features of ``line`` at ``times``.
+
+    Parameters
+    ----------
+    line : Line
+    times : ndarray, (T,)
+        Frame times (s).
+    phone_offsets : ndarray, (O,)
+        Offsets (s) of the phone samples (:func:`lipsync.phone_features.phone_context`).
+    audio_offsets : ndarray, (A,) or None
+        Offsets (s) of the audio samples; None for no audio columns.
+    n_mels : int
+    audio_cache : dict, optional
+        Log-mel features by ``id(line)``, filled and reused (fitting reads each clip often).
+    model : str
+        The model named when the line has no audio.
+
+    Returns
+    -------
+    ndarray, (T, context_size(O) + A × (n_mels + 1))
+        Phone columns first, then the audio columns offset by offset.
+
+    Raises
+    ------
+    InputError
+        Audio columns asked of a line without audio (named).
+    """
+    from lipsync.audio_features import log_mel, sample_at
+    from lipsync.phone_features import phone_context
+
+    blocks = [phone_context(line.phones, times, phone_offsets)]
+    if audio_offsets is not None:
+        if line.audio is None:
+            raise InputError(f"the {model} model uses audio, but the line has none", line.id)
+        key = id(line)
+        if audio_cache is not None and key in audio_cache:
+            mel = audio_cache[key]
+        else:
+            mel = log_mel(line.audio, line.sr, n_mels, source=line.id)
+            if audio_cache is not None:
+                audio_cache[key] = mel
+        blocks += [sample_at(mel, times + o) for o in audio_offsets]
+    return np.hstack(blocks)
 
 
 def _smooth(W, times, sigma):
@@ -148,7 +195,7 @@ class ContextModel(MouthModel):
 
     # ------------------------------------------------------------------ features
     def _offsets(self):
-        return _window(self.phone_window, self.phone_step), _window(self.audio_window, self.audio_step)
+        return window_offsets(self.phone_window, self.phone_step), window_offsets(self.audio_window, self.audio_step)
 
     def _n_phone_columns(self):
         from lipsync.phone_features import context_size
@@ -157,23 +204,9 @@ class ContextModel(MouthModel):
 
     def _features(self, line, times, audio_cache=None):
         """(T, F) features of ``line`` at ``times`` (audio columns only with ``audio``)."""
-        from lipsync.audio_features import log_mel, sample_at
-        from lipsync.phone_features import phone_context
-
         phone_offsets, audio_offsets = self._offsets()
-        blocks = [phone_context(line.phones, times, phone_offsets)]
-        if self.audio:
-            if line.audio is None:
-                raise InputError("the context model uses audio, but the line has none", line.id)
-            key = id(line)
-            if audio_cache is not None and key in audio_cache:
-                mel = audio_cache[key]
-            else:
-                mel = log_mel(line.audio, line.sr, self.n_mels, source=line.id)
-                if audio_cache is not None:
-                    audio_cache[key] = mel
-            blocks += [sample_at(mel, times + o) for o in audio_offsets]
-        return np.hstack(blocks)
+        return frame_features(line, times, phone_offsets, audio_offsets if self.audio else None, self.n_mels,
+                              audio_cache, self.kind)
 
     # ------------------------------------------------------------------ fitting
     def _check_params(self):
@@ -185,8 +218,7 @@ class ContextModel(MouthModel):
             raise InputError(f"alpha must be > 0, got {self.alpha}")
         if self.smoothing != "auto" and not float(self.smoothing) >= 0:
             raise InputError(f"smoothing must be >= 0, got {self.smoothing}")
-        if isinstance(self.closure, bool) or not (isinstance(self.closure, (int, float)) and 0 <= self.closure <= 1):
-            raise InputError(f"closure must be a number in [0, 1], got {self.closure!r}")
+        check_closure(self.closure)
         self._offsets()
 
     def fit(self, lines, targets):
@@ -204,12 +236,7 @@ class ContextModel(MouthModel):
         self
         """
         self._check_params()
-        data = check_training(lines, targets)
-        if self.audio:
-            for line, *_ in data:
-                if line.audio is None:
-                    raise InputError("the context model uses audio (audio: true), but this training clip "
-                                     "has none", line.id)
+        data = check_training(lines, targets, self.kind if self.audio else None)
         grid = {name: ([float(getattr(self, name))] if getattr(self, name) != "auto"
                        else [float(v) for v in getattr(self, f"{name}_grid")])
                 for name in ("offset", "smoothing", "alpha")}

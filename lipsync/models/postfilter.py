@@ -21,6 +21,7 @@ Times here are the sound's: the model's offset is applied before (:mod:`lipsync.
 
 import numpy as np
 
+from lipsync.errors import InputError
 from lipsync.metrics import BILABIALS
 
 
@@ -119,6 +120,12 @@ def closed_pose(lines, targets, labels=BILABIALS):
                 if np.isfinite(weights[i]).all():
                     rows.append(weights[i])
     return np.mean(rows, axis=0) if rows else None
+
+
+def check_closure(strength):
+    """Refuse a closure strength that is not a number in [0, 1] (a boolean included)."""
+    if isinstance(strength, bool) or not (isinstance(strength, (int, float)) and 0 <= strength <= 1):
+        raise InputError(f"closure must be a number in [0, 1], got {strength!r}")
 
 
 def close_lips(W, phones, times, pose, strength):
