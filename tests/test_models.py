@@ -1,4 +1,4 @@
-"""lipsync.models: the estimator contract of both kinds, the model file, the offset, every line kind."""
+"""lipsync.models: the estimator contract of every kind, the model file, the offset, every line kind."""
 
 import numpy as np
 import pytest
@@ -18,51 +18,21 @@ from lipsync.models import (
     save_model,
 )
 
+from model_fixtures import synthetic_clip
+
 SR = 16000
-WORDS = [("b", "aa"), ("m", "iy"), ("s", "uw"), ("p", "ae", "t"), ("w", "ih", "n"), ("f", "ow", "l")]
-# K = 3 key-shapes: closed (bilabials, silence), open (open vowels), round (w, uw, ow)
-SHAPE = {"sil": 0, "b": 0, "m": 0, "p": 0, "aa": 1, "ae": 1, "iy": 1, "ih": 1, "uw": 2, "w": 2, "ow": 2}
-
-
-def _synthetic_clip(rng, n_words=5, shift=0.0, fps=25.0):
-    """A line of random words with a voiced tone on vowels, and weights that follow its phones.
-
-    The mouth (weights) follows the phones ``shift`` seconds late, so a model's offset should
-    find ``shift``.
-    """
-    from lipsync.phone_features import phone_labels_at
-
-    phones, t = [(0.0, 0.2, "sil")], 0.2
-    for w in rng.integers(0, len(WORDS), n_words):
-        for p in WORDS[w]:
-            d = float(rng.uniform(0.06, 0.16))
-            phones.append((t, t + d, p))
-            t += d
-    phones.append((t, t + 0.3, "sil"))
-    duration = t + 0.3
-    n = int(duration * SR)
-    audio = 0.003 * rng.standard_normal(n)
-    for s, e, p in phones:
-        if p in ("aa", "ae", "iy", "ih", "uw", "ow"):
-            i, j = int(s * SR), int(e * SR)
-            audio[i:j] += 0.3 * np.sin(2 * np.pi * (300 if SHAPE[p] == 1 else 600) * np.arange(j - i) / SR)
-    times = np.arange(int(duration * fps)) / fps
-    labels = phone_labels_at(phones, times - shift)
-    W = np.full((len(times), 3), 0.05)
-    W[np.arange(len(times)), [SHAPE.get(p, 0) for p in labels]] = 0.9
-    W /= W.sum(axis=1, keepdims=True)
-    W[3] = np.nan                                  # one frame without tracking
-    return Line(f"clip{rng.integers(1e6)}", tuple(phones), audio.astype(np.float32), SR), (times, W)
 
 
 @pytest.fixture(scope="module")
 def training():
     rng = np.random.default_rng(0)
-    clips = [_synthetic_clip(rng) for _ in range(10)]
+    clips = [synthetic_clip(rng) for _ in range(10)]
     return [c[0] for c in clips], [c[1] for c in clips]
 
 
-FAST = {"ezzat": {"lam": 0.01, "offset": 0.0},
+FAST = {"sequence": {"hidden": 16, "dilations": (1, 2), "epochs": 300, "check_every": 100, "batch_clips": 8,
+                     "validation_every": 5, "learning_rate": 5e-3},
+        "ezzat": {"lam": 0.01, "offset": 0.0},
         "context": {"alpha": 10.0, "smoothing": 0.0, "offset": 0.0, "phone_window": (-0.16, 0.16),
                     "audio_window": (-0.04, 0.04)}}
 
@@ -94,7 +64,7 @@ def test_fit_returns_self_and_predicts_rows_summing_to_one(kind, training, fitte
     assert W.shape == (40, 3) and np.isfinite(W).all()
     assert_allclose(W.sum(axis=1), 1.0)
     assert_allclose(model.predict_frames(line, 30.0), model.predict(line, frame_times(line.duration, 30.0)))
-    if kind == "context":
+    if kind != "ezzat":
         assert (W >= 0).all()
 
 
@@ -108,9 +78,9 @@ def test_fit_is_deterministic(kind, training):
 
 @pytest.mark.parametrize("kind", list(KINDS))
 def test_models_learn_the_mouth(kind, training, fitted):
-    """On a held-out synthetic clip both models beat a constant mouth by far."""
+    """On a held-out synthetic clip every model beats a constant mouth by far."""
     rng = np.random.default_rng(99)
-    line, (times, W) = _synthetic_clip(rng)
+    line, (times, W) = synthetic_clip(rng)
     pred = fitted[kind].predict(line, times)
     ok = np.isfinite(W).all(axis=1)
     err = np.sqrt(np.mean((pred[ok] - W[ok]) ** 2))
@@ -161,10 +131,10 @@ def test_make_model_errors():
 # ------------------------------------------------------------------ the offset
 
 
-@pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.parametrize("kind", ["context", "ezzat"])       # the sequence model's window holds the lag
 def test_offset_is_recovered_on_clips_with_a_known_shift(kind):
     rng = np.random.default_rng(5)
-    clips = [_synthetic_clip(rng, n_words=6, shift=0.08) for _ in range(10)]
+    clips = [synthetic_clip(rng, n_words=6, shift=0.08) for _ in range(10)]
     grid = (-0.08, -0.04, 0.0, 0.04, 0.08, 0.12)
     params = {**FAST[kind], "offset": "auto", "offset_grid": grid}
     if kind == "context":
@@ -216,7 +186,7 @@ def test_context_silent_audio_is_refused(training, fitted):
 @pytest.mark.parametrize("kind", list(KINDS))
 def test_line_longer_than_any_training_clip(kind, fitted):
     rng = np.random.default_rng(7)
-    long, _ = _synthetic_clip(rng, n_words=210)           # about 60 s; training clips are 2-3 s
+    long, _ = synthetic_clip(rng, n_words=210)           # about 60 s; training clips are 2-3 s
     assert long.duration > 50
     W = fitted[kind].predict_frames(long, 30.0)
     assert W.shape == (int(np.ceil(long.duration * 30.0 - 1e-9)), 3) and np.isfinite(W).all()

@@ -7,8 +7,8 @@ Runs what the workflow's train_model and evaluate rules run, on the outputs of a
 run in ``DIR`` (default ``results``; for GRID s1 the run of ``examples/grid_s1.yaml``, see
 the README): the clip ids of ``DIR/crossmap/<character>/crossmap.npz``, split as the
 workflow splits them (:func:`lipsync.training.split_clips`, every ``--every``-th clip held
-out, default the config's ``evaluation.hold_out_every``); both model kinds fitted on the
-training clips with the config's ``model`` settings (``--config``, default the project's
+out, default the config's ``evaluation.hold_out_every``); every model kind fitted on the
+training clips (:func:`lipsync.models.fit_model`, as the workflow fits them) with the config's ``model`` settings (``--config``, default the project's
 ``config.yaml``; the GRID example sets none, so the library defaults); every model and
 baseline scored on the held-out clips by :func:`lipsync.evaluation.evaluate`, with the same
 metric names as the report, and the character's lip error where its sculpts have iBUG-68
@@ -19,9 +19,9 @@ fit and of predicting the held-out clips.
 
 ``--text`` also measures the path of ``text`` lines (:func:`text_path`): each held-out clip's
 transcript is spoken by espeak-ng as the workflow speaks a text line, the TTS line's time is
-mapped onto the clip's by their word boundaries (piecewise linear), and the context model is
-scored on the clip with the TTS audio and with its phone-only fit (``model.tts_audio``), beside
-ezzat. Writes ``results/bench/quality.json`` (through
+mapped onto the clip's by their word boundaries (piecewise linear), and the sequence and
+context models are scored on the clip with the TTS audio and with their phone-only fits
+(``model.tts_audio``), beside ezzat. Writes ``results/bench/quality.json`` (through
 ``python -m lipsync.bench``) and the tables to ``results/bench/quality.md``. Without a
 finished run in ``DIR`` it stops and says which files are missing and how to make them.
 """
@@ -74,7 +74,9 @@ def text_path(clips, models, words, keyshape_canonical, neutral_index, voice="en
     from lipsync.models import Line
     from lipsync.tts import speak
 
-    kept, predicted = [], {"context (TTS audio)": [], "context (phones only)": [], "ezzat": []}
+    audio_kinds = [kind for kind, model in models.items() if model.get_params().get("audio")]
+    predicted = {f"{kind} ({how})": [] for kind in audio_kinds for how in ("TTS audio", "phones only")}
+    kept, predicted["ezzat"] = [], []
     for clip in clips:
         text = " ".join(w for _, _, w in words[clip.clip] if w.lower() not in ("sil", "sp"))
         speech = speak(text, voice=voice, source=clip.clip)
@@ -84,8 +86,9 @@ def text_path(clips, models, words, keyshape_canonical, neutral_index, voice="en
         line = Line(clip.clip, tuple(speech.phones), np.asarray(speech.samples, np.float32), speech.sample_rate)
         times = np.interp(clip.times, *warp)
         kept.append(EvalClip(clip.clip, line, times, clip.weights, clip.canonical, clip.interocular))
-        predicted["context (TTS audio)"].append(models["context"].predict(line, times))
-        predicted["context (phones only)"].append(models["context"].predict(Line(line.id, line.phones), times))
+        for kind in audio_kinds:
+            predicted[f"{kind} (TTS audio)"].append(models[kind].predict(line, times))
+            predicted[f"{kind} (phones only)"].append(models[kind].predict(Line(line.id, line.phones), times))
         predicted["ezzat"].append(models["ezzat"].predict(line, times))
     if not kept:
         return {"clips": 0}
@@ -99,7 +102,7 @@ def _character(results, character, every, settings, text=False):
     from lipsync.crossmap import build_meshik, load_crossmap
     from lipsync.evaluation import evaluate, load_eval_clips
     from lipsync.keyshapes import load_keyshapes
-    from lipsync.models import KINDS, make_model
+    from lipsync.models import KINDS, fit_model
     from lipsync.sculpts import load_sculpts
     from lipsync.training import split_clips, training_data
 
@@ -112,10 +115,11 @@ def _character(results, character, every, settings, text=False):
     if missing:
         raise InputError(f"{len(missing)} per-clip files of the run are missing, e.g. {missing[0]}", results)
     lines, targets = training_data(train, crossmap, textgrids, audio)
+    keyshapes = load_keyshapes(results / "keyshapes" / "keyshapes.npz")
     models, timing = {}, {}
     for kind in KINDS:
         t0 = time.process_time()
-        models[kind] = make_model(kind, **settings.get(kind, {})).fit(lines, targets)
+        models[kind] = fit_model(kind, lines, targets, keyshapes, **settings.get(kind, {}))
         timing[kind] = {"fit_cpu_s": time.process_time() - t0}
     clips = load_eval_clips(held, crossmap, frames, textgrids, audio)
     for kind, model in models.items():
@@ -123,7 +127,6 @@ def _character(results, character, every, settings, text=False):
         for clip in clips:
             model.predict(clip.line, clip.times)
         timing[kind]["predict_cpu_ms_per_clip"] = 1e3 * (time.process_time() - t0) / len(clips)
-    keyshapes = load_keyshapes(results / "keyshapes" / "keyshapes.npz")
     sculpts = load_sculpts(results / "characters" / character / "sculpts.npz")
     extra = {}
     if len(sculpts["landmarks"]) == 68:

@@ -1,7 +1,10 @@
 """Mouth models: timed phones (+ the line's audio) → key-shape weight trajectory.
 
-Two implementations of one interface (:class:`lipsync.models.base.MouthModel`):
+Three implementations of one interface (:class:`lipsync.models.base.MouthModel`):
 
+``sequence``
+    A dilated temporal convolutional network on each frame's phone and audio features,
+    trained to the lip-landmark error (:class:`lipsync.models.sequence.SequenceModel`).
 ``context``
     Ridge regression on a window of phone context and the line's audio
     (:class:`lipsync.models.context.ContextModel`).
@@ -9,7 +12,8 @@ Two implementations of one interface (:class:`lipsync.models.base.MouthModel`):
     The seed's method: a Gaussian per phoneme and Eq. 2's smooth trajectory
     (:class:`lipsync.models.ezzat.EzzatModel`).
 
-:func:`make_model` builds one from the config's ``model`` section; :func:`save_model` and
+:func:`make_model` builds one from the config's ``model`` section, :func:`fit_model` fits it
+(with the lip metric of the key-shapes for the models that take one); :func:`save_model` and
 :func:`load_model` are the one owner of the learned file.
 
 Model file (NPZ, written atomically with fixed zip times, so equal models give equal
@@ -26,12 +30,13 @@ from lipsync.errors import InputError
 from lipsync.models.base import Line, MouthModel, frame_times, load_line, normalize_weights
 from lipsync.models.context import ContextModel
 from lipsync.models.ezzat import EzzatModel
+from lipsync.models.sequence import SequenceModel
 
-__all__ = ["KINDS", "Line", "MouthModel", "ContextModel", "EzzatModel", "describe", "frame_times", "load_line",
-           "load_model", "make_model", "normalize_weights", "save_model"]
+__all__ = ["KINDS", "Line", "MouthModel", "ContextModel", "EzzatModel", "SequenceModel", "describe", "fit_model",
+           "frame_times", "load_line", "load_model", "make_model", "normalize_weights", "save_model"]
 
 #: Model kinds by name.
-KINDS = {"context": ContextModel, "ezzat": EzzatModel}
+KINDS = {"sequence": SequenceModel, "context": ContextModel, "ezzat": EzzatModel}
 FORMAT = "lipsync.mouth_model/1"
 
 
@@ -50,6 +55,31 @@ def make_model(kind, **params):
     if unknown:
         raise InputError(f"unknown {kind} model parameters: {', '.join(sorted(unknown))}")
     return cls(**params)
+
+
+def fit_model(kind, lines, targets, keyshapes=None, **params):
+    """A model of ``kind`` with ``params`` fitted on ``lines`` and ``targets``.
+
+    Parameters
+    ----------
+    kind : str
+    lines, targets
+        As for the models' ``fit``.
+    keyshapes : lipsync.keyshapes.KeyShapes, optional
+        The key-shapes the weights blend: models that take a metric (``takes_metric``) then
+        minimise the lip-landmark error (:func:`lipsync.metrics.lip_weight_metric`) instead
+        of the weight error.
+    **params
+        Hyperparameters (:func:`make_model`).
+    """
+    model = make_model(kind, **params)
+    if model.takes_metric and keyshapes is not None:
+        from lipsync.landmarks import LIPS
+        from lipsync.metrics import lip_weight_metric
+
+        metric = lip_weight_metric(keyshapes.canonical_, LIPS, keyshapes.neutral_index_)
+        return model.fit(lines, targets, metric=metric)
+    return model.fit(lines, targets)
 
 
 def _jsonable(value):

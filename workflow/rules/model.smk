@@ -1,4 +1,4 @@
-# The mouth models (lipsync.models): both kinds are fitted for every character on the
+# The mouth models (lipsync.models): all kinds are fitted for every character on the
 # training clips that the evaluation does not hold out; `model.kind` animates the lines.
 
 from lipsync.models import KINDS as MODEL_KINDS
@@ -22,9 +22,11 @@ def model_path(character, kind):
 
 rule train_model:
     """Per character and model kind: fit on the training clips' cross-mapped weights, their
-    phone alignments and audio (hyperparameters cross-validated over those clips)."""
+    phone alignments and audio (hyperparameters cross-validated over those clips; the
+    sequence model's loss reads the key-shapes' lips)."""
     input:
         crossmap=f"{RESULTS}/crossmap/{{character}}/crossmap.npz",
+        keyshapes=f"{RESULTS}/keyshapes/keyshapes.npz",
         alignments=expand(f"{RESULTS}/alignment/{{clip}}.TextGrid", clip=TRAIN_CLIPS),
         audio=[frames_wav(c) for c in TRAIN_CLIPS],
     output:
