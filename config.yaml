@@ -21,7 +21,7 @@ utterances:
   sheet: demo            # "demo" (the demo's novel lines, spoken by espeak-ng) or a TSV
 
 model:
-  kind: context          # the mouth model that animates the lines (ezzat: the seed's)
+  kind: sequence         # the mouth model that animates the lines (context: ridge; ezzat: the seed's)
 
 synthesis:
   fps: 30                # output frame rate

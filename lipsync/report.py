@@ -488,7 +488,9 @@ def _models_section(evaluations, lines, chosen):
                 cell += _figure(png, f"{kind}: predicted key-shape weights of {example['clip']}", "trajectory plot")
             cv = plot_cv(description)
             if cv is not None:
-                cell += _figure(cv, f"{kind}: cross-validation over training clips (red: chosen)", "CV plot")
+                what = ("validation curve on training clips held out of training (red: the kept parameters)"
+                        if kind == "sequence" else "cross-validation over training clips (red: chosen)")
+                cell += _figure(cv, f"{kind}: {what}", "CV plot")
             params = {k: v for k, v in description["params"].items() if not k.endswith("_grid")}
             cell += kv_table({"learned": description["learned"], "params": params})
             cells.append(f"<div>{cell}</div>")

@@ -10,7 +10,8 @@ import io
 import numpy as np
 
 # colours of the methods in the opening plot; models first, baselines dashed
-_STYLE = {"tracked": ("#000000", "-", 2.2), "context": ("#d62728", "-", 1.8), "ezzat": ("#1f77b4", "-", 1.6),
+_STYLE = {"tracked": ("#000000", "-", 2.2), "sequence": ("#ff7f0e", "-", 1.9), "context": ("#d62728", "-", 1.8),
+          "ezzat": ("#1f77b4", "-", 1.6),
           "linear": ("#2ca02c", "--", 1.1), "step": ("#9467bd", ":", 1.1)}
 
 
@@ -46,7 +47,11 @@ def plot_openings(example, title):
 
 
 def plot_cv(description):
-    """PNG of a model's cross-validation curves (RMSE against each searched value), or None."""
+    """PNG of a model's cross-validation curves (error against each searched value), or None.
+
+    The ridge and Eq. 2 models show the cross-validated weight RMSE against each searched
+    hyperparameter; the sequence model its validation loss against the training epoch.
+    """
     from matplotlib.figure import Figure
 
     cv = description.get("cv_results") or {}
@@ -72,19 +77,29 @@ def plot_cv(description):
             rmse = np.array(o["rmse"], dtype=float)  # offset × smoothing
             s = int(np.nanargmin(np.nanmin(rmse, axis=0)))
             curves.append(("offset (s)", o["offset"], rmse[:, s], False, f"at α {o['alpha']:.3g}"))
+    if description["kind"] == "sequence" and cv.get("epoch"):
+        unit = "validation lip error (mm²)" if cv.get("loss") == "lip mm2" else "validation weight error"
+        # the final parameters are kept: the last point is the chosen one
+        curves.append(("training epoch", cv["epoch"], np.array(cv["validation_loss"], dtype=float), False,
+                       "validation clips", unit, -1))
+        if cv.get("phone_validation_loss") is not None:
+            curves.append(("training epoch", cv["epoch"], np.array(cv["phone_validation_loss"], dtype=float), False,
+                           "phones only (lines without audio)", unit, -1))
     if not curves:
         return None
     fig = Figure(figsize=(3.6 * len(curves), 2.8), dpi=100)
-    for i, (name, x, y, log, note) in enumerate(curves):
+    for i, (name, x, y, log, note, *extra) in enumerate(curves):
         ax = fig.add_subplot(1, len(curves), i + 1)
         ax.plot(x, y, "o-", color="#2456a6", ms=3)
-        best = int(np.nanargmin(y))
+        best = extra[1] if len(extra) > 1 else int(np.nanargmin(y))
         ax.plot([x[best]], [y[best]], "o", color="#d62728", ms=6)
         if log:
             ax.set_xscale("log")
         ax.set_xlabel(name)
-        ax.set_ylabel("CV weight RMSE")
+        ax.set_ylabel(extra[0] if extra else "CV weight RMSE")
         ax.set_title(note, fontsize=8)
-    fig.suptitle(f"{description['kind']}: cross-validation over training clips", fontsize=10)
+    what = ("validation loss while training, on training clips held out of it" if description["kind"] == "sequence"
+            else "cross-validation over training clips")
+    fig.suptitle(f"{description['kind']}: {what}", fontsize=10)
     fig.tight_layout()
     return _png(fig)

@@ -465,3 +465,13 @@ def test_player_fetches_the_glb_from_a_server(tmp_path, pipeline_run):  # noqa: 
         server.shutdown()
     assert _player_state(out.stdout, ident)["state"] == "ready", out.stderr[-3000:]
     assert console == []
+
+
+def test_sequence_model_validation_curve_plot():
+    from lipsync.report_models import plot_cv
+
+    cv = {"loss": "lip mm2", "epoch": [100, 200, 300], "validation_loss": [2.0, 1.5, 1.4],
+          "phone_validation_loss": [2.2, 2.1, 2.3]}
+    png = plot_cv({"kind": "sequence", "cv_results": cv})
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot_cv({"kind": "sequence", "cv_results": {**cv, "epoch": []}}) is None   # no validation clips

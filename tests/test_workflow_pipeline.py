@@ -296,7 +296,7 @@ def test_animate_trajectories(pipeline_run):
         duration = read_textgrid(pipeline_run.results / "utterances" / f"{utt}.TextGrid").duration
         assert W.ndim == 2 and W.shape[1] == K
         assert abs(len(W) - duration * FPS) <= 1
-        assert float(traj["fps"]) == FPS and str(traj["model"]) == "context"
+        assert float(traj["fps"]) == FPS and str(traj["model"]) == "sequence"
         assert_allclose(traj["time"], np.arange(len(W)) / FPS)
         assert np.isfinite(W).all()
 
@@ -382,10 +382,10 @@ def test_evaluate(pipeline_run):
     doc = json.loads((folder / "evaluation.json").read_text())
     assert doc["character"] == CHARACTER
     assert doc["held_out_clips"] == [pipeline_run.clips[0]]
-    assert list(doc["methods"]) == ["context", "ezzat", *BASELINES]
+    assert list(doc["methods"]) == ["sequence", "context", "ezzat", *BASELINES]
     for method, row in doc["methods"].items():
         assert set(METRICS) <= set(row) and any(v is not None for v in row.values()), method
-    assert doc["models"]["context"]["learned"]["n_clips_"] == 2
+    assert all(doc["models"][kind]["learned"]["n_clips_"] == 2 for kind in ("sequence", "context", "ezzat"))
     assert doc["example"]["clip"] == pipeline_run.clips[0]
     assert (folder / "evaluation.md").read_text().count("|") > 10
 
@@ -413,8 +413,8 @@ def test_evaluate_lines_scores_the_animated_held_out_clip(pipeline_run, tmp_path
     proc = run_pipeline(run.src, work, target, config_file=work / "config.yaml", cache_dir=run.cache)
     assert "evaluate_lines" in proc.stdout
     doc = json.loads((work / target).read_text())
-    assert doc["lines"] == [clip] and list(doc["methods"]) == ["context (workflow)", "measured"]
-    row = doc["methods"]["context (workflow)"]
+    assert doc["lines"] == [clip] and list(doc["methods"]) == ["sequence (workflow)", "measured"]
+    row = doc["methods"]["sequence (workflow)"]
     assert row["weight_rmse"] > 0 and -1 <= row["opening_corr"] <= 1
     assert doc["methods"]["measured"]["weight_rmse"] == 0
 

@@ -71,10 +71,13 @@ def test_touching_every_input_reruns_nothing(pipeline_run):
 def test_model_parameter_reruns_that_model_onwards_only(pipeline_run, tmp_path):
     config = _config_with(pipeline_run, tmp_path, model={"ezzat": {"lam": 0.05}})
     counts, out = _dry(pipeline_run, config_file=config)
-    # only the ezzat model is refitted (the context model animates: animation stays); the
+    # only the ezzat model is refitted (the sequence model animates: animation stays); the
     # evaluation and the phoneme plot follow it; the fixture's utterances are one batch
     assert counts == {"train_model": 1, "phoneme_plot": 1, "evaluate": 1, "report": 1}, out[-3000:]
     config = _config_with(pipeline_run, tmp_path, model={"context": {"alpha": 30.0}})
+    counts, out = _dry(pipeline_run, config_file=config)
+    assert counts == {"train_model": 1, "evaluate": 1, "report": 1}, out[-3000:]
+    config = _config_with(pipeline_run, tmp_path, model={"sequence": {"epochs": 100}})
     counts, out = _dry(pipeline_run, config_file=config)
     assert counts == {"train_model": 1, "animate": 1, "preview": 1, "evaluate": 1, "report": 1}, out[-3000:]
 
@@ -88,7 +91,7 @@ def test_editing_a_sculpt_reruns_crossmapping_onwards(pipeline_run):
         lines[k] = f"v {x + 0.05:.6f} {y:.6f} {z:.6f}\n"
         obj.write_text("".join(lines))
         counts, out = _dry(pipeline_run)
-    assert counts == {"sculpt": 1, "sculpt_request": 1, "crossmap": 1, "train_model": 2, "phoneme_plot": 1,
+    assert counts == {"sculpt": 1, "sculpt_request": 1, "crossmap": 1, "train_model": 3, "phoneme_plot": 1,
                       "evaluate": 1, "animate": 1, "preview": 1, "report": 1}, out[-3000:]
 
 
@@ -109,7 +112,7 @@ def test_editing_meshik_reruns_the_rules_that_use_it(pipeline_run):
         meshik.write_text(meshik.read_text() + "\n# an edit\n")
         counts, out = _dry(pipeline_run)
     # crossmap, evaluate and animate hash meshik; the rest follow crossmap's new output
-    assert counts == {"crossmap": 1, "train_model": 2, "phoneme_plot": 1, "evaluate": 1,
+    assert counts == {"crossmap": 1, "train_model": 3, "phoneme_plot": 1, "evaluate": 1,
                       "animate": 1, "preview": 1, "report": 1}, out[-3000:]
     assert not (set(counts) & (TRAINING_RULES | {"sculpt", "align_utterances"}))
 
@@ -153,7 +156,7 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
         + [f"manifests/sculpts/{CHARACTER}.tsv"],
         "crossmap": [f"crossmap/{CHARACTER}/crossmap.npz", f"crossmap/{CHARACTER}/crossmap.metrics.json"],
         "align_phonemes": [f"alignment/{c}.{ext}" for c in run.clips for ext in ("TextGrid", "labels.tsv")],
-        "train_model": [f"model/{CHARACTER}/context.npz", f"model/{CHARACTER}/ezzat.npz"],
+        "train_model": [f"model/{CHARACTER}/{kind}.npz" for kind in ("sequence", "context", "ezzat")],
         "evaluate": [f"evaluation/{CHARACTER}/evaluation.json", f"evaluation/{CHARACTER}/evaluation.md"],
     }
     targets = [f"results/{rel}" for files in cached.values() for rel in files]
@@ -167,7 +170,7 @@ def test_deleting_results_restores_the_cached_rules_from_the_cache(pipeline_run,
     logs = work / "results" / "logs"
     for log in [*(logs / "extract_frames").glob("*.log"), *(logs / "align_phonemes").glob("*.log"),
                 logs / "keyshapes.log", logs / "sculpt" / f"{CHARACTER}.log", logs / "crossmap" / f"{CHARACTER}.log",
-                logs / "train_model" / f"{CHARACTER}.context.log", logs / "train_model" / f"{CHARACTER}.ezzat.log",
+                *(logs / "train_model" / f"{CHARACTER}.{kind}.log" for kind in ("sequence", "context", "ezzat")),
                 logs / "evaluate" / f"{CHARACTER}.log"]:
         assert not log.exists() or log.stat().st_size == 0, log
     assert (logs / "fit_weights.log").stat().st_size > 0  # a job that did run logs

@@ -188,15 +188,17 @@ properties:
     additionalProperties: false
     default: {}
     description: >-
-      the mouth models (lipsync.models). Both kinds are fitted on the training clips and
+      the mouth models (lipsync.models). All kinds are fitted on the training clips and
       compared in the evaluation and the report; `kind` is the one that animates the lines.
-      Unset keys of `ezzat` and `context` take the library's defaults.
+      Unset keys of `sequence`, `context` and `ezzat` take the library's defaults.
     properties:
       kind:
-        enum: [context, ezzat]
-        default: context
+        enum: [sequence, context, ezzat]
+        default: sequence
         description: >-
-          "context" (phone context and audio, lipsync.models.context) or "ezzat" (the seed's
+          "sequence" (a temporal convolutional network on phones and audio, trained to the
+          lip-landmark error, lipsync.models.sequence), "context" (ridge regression on a
+          window of phone context and audio, lipsync.models.context) or "ezzat" (the seed's
           Gaussian phoneme model and Eq. 2 trajectory, lipsync.models.ezzat)
       tts_audio:
         enum: [auto, true, false]
@@ -205,7 +207,61 @@ properties:
           animate `text` lines (spoken by espeak-ng) from their synthetic audio as well as
           their phones: "auto" does so when the training clips are espeak-ng's voice too (the
           demo corpus) and reads only the phones otherwise (the context model's phone-only
-          fit), since audio features learned on an actor's voice do not hold for the TTS voice
+          fits), since audio features learned on an actor's voice do not hold for the TTS voice
+      sequence:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          audio:
+            type: boolean
+            description: read the line's audio (lines without audio use the phone-only network)
+          audio_window:
+            type: array
+            items: {type: number}
+            minItems: 2
+            maxItems: 2
+            description: seconds of audio features around a frame
+          audio_step:
+            type: number
+            exclusiveMinimum: 0
+          hidden:
+            type: integer
+            minimum: 1
+            description: channels of every layer of the network
+          dilations:
+            type: array
+            items: {type: integer, minimum: 1}
+            minItems: 1
+            description: one residual convolution block per dilation (frames between taps)
+          dropout:
+            type: number
+            minimum: 0
+            exclusiveMaximum: 1
+          learning_rate:
+            type: number
+            exclusiveMinimum: 0
+          weight_decay:
+            type: number
+            minimum: 0
+          weight_loss:
+            type: number
+            minimum: 0
+            description: >-
+              weight-error part of the loss beside the lip error (mm² per unit of weight²;
+              pins the weight directions the lips do not show)
+          epochs:
+            type: integer
+            minimum: 1
+            description: passes over the training clips (in mini-batches of clips); the final parameters are kept
+          closure:
+            type: number
+            minimum: 0
+            maximum: 1
+            description: blend toward the training clips' closed-lips pose over every /p b m/ (0 off)
+          random_state:
+            type: integer
+            description: seed of the initialisation, the batches and the dropout
       ezzat:
         type: object
         additionalProperties: false
