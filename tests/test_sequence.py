@@ -11,7 +11,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from lipsync.errors import InputError
-from lipsync.models import Line, SequenceModel, convnet, fit_model, make_model
+from lipsync.models import Line, SequenceModel, convnet, fit_model, make_model, normalize_weights
+from lipsync.models.postfilter import scale_spread
 from model_fixtures import synthetic_clip
 
 FAST = {"hidden": 16, "dilations": (1, 2), "epochs": 300, "check_every": 100, "batch_clips": 8,
@@ -134,9 +135,34 @@ def test_line_without_audio_uses_the_phone_only_network(fitted, training):
     z = (x - fitted.mean_[:x.shape[1]]) / fitted.scale_[:x.shape[1]]
     raw = convnet.forward(np, fitted.phone_net_, z[None], np.ones((1, 50, 1)), FAST["dilations"])[0]
     closed = make_model("sequence", **{**FAST, "closure": 0.0}).set_learned_state(fitted.learned_state())
-    assert_allclose(closed.predict(silent, times), raw / raw.sum(axis=1, keepdims=True), atol=1e-12)
+    expected = normalize_weights(scale_spread(raw, fitted.spread_mean_, fitted.phone_spread_scale_))
+    assert_allclose(closed.predict(silent, times), expected, atol=1e-12)
     assert not np.allclose(without, fitted.predict(line, times))
     assert_allclose(without.sum(axis=1), 1.0)
+
+
+def test_variance_scaling_matches_the_validation_clips_spread(fitted, training):
+    """Scaled, the raw outputs on the validation clips spread about the mean as the real weights do."""
+    lines, targets = training
+    held = [i for i in range(len(lines)) if i % FAST["validation_every"] == FAST["validation_every"] - 1]
+    for net, scale, columns in ((fitted.net_, fitted.spread_scale_, None),
+                                (fitted.phone_net_, fitted.phone_spread_scale_, fitted._features(
+                                    lines[0], targets[0][0], audio=False).shape[1])):
+        real, spread = 0.0, 0.0
+        for i in held:
+            times, w = targets[i]
+            x = fitted._features(lines[i], times, audio=columns is None)
+            n = x.shape[1]
+            raw = fitted._network(net, (x - fitted.mean_[:n]) / fitted.scale_[:n])
+            ok = np.isfinite(w).all(axis=1)
+            real = real + ((w[ok] - fitted.spread_mean_) ** 2).sum(axis=0)
+            spread = spread + ((scale * (raw[ok] - fitted.spread_mean_)) ** 2).sum(axis=0)
+        assert_allclose(spread, real, rtol=1e-9)
+    assert not np.allclose(fitted.spread_scale_, 1.0)
+    plain = SequenceModel(**{**FAST, "variance_scaling": False, "epochs": 20}).fit(*training)
+    none = SequenceModel(**{**FAST, "validation_every": 0, "epochs": 20}).fit(*training)
+    for model in (plain, none):
+        assert_allclose(model.spread_scale_, 1.0) and assert_allclose(model.phone_spread_scale_, 1.0)
 
 
 def test_closure_closes_the_lips_at_bilabials(fitted, training):
@@ -176,6 +202,7 @@ def test_training_clip_without_audio_is_refused(training):
     ({"weight_loss": -1.0}, "weight_loss >= 0"),
     ({"offset": float("nan")}, "offset must be a finite number"),
     ({"closure": True}, r"closure must be a number in \[0, 1\]"),
+    ({"variance_scaling": "yes"}, "variance_scaling must be true or false"),
 ])
 def test_parameter_errors(training, params, message):
     with pytest.raises(InputError, match=message):

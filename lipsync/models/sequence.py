@@ -30,7 +30,11 @@ animating needs no JAX.
 **Lines without audio.** With ``audio=True`` a second network on the phone columns alone is
 trained the same way; it predicts lines that carry no audio.
 
-**Post-filter.** Over every /p b m/ the weights are blended toward the training clips'
+**Post-filters** (:mod:`lipsync.models.postfilter`). A network trained to a squared error
+predicts a conditional mean, so its mouth opens and closes less than the actor's. With
+``variance_scaling`` each weight's deviation from the training mean is scaled to the real
+weights' spread about it, the factor measured on the validation clips (never trained on;
+1 without them). Then over every /p b m/ the weights are blended toward the training clips'
 closed pose (``closure``, :func:`lipsync.models.postfilter.close_lips`). The lag between
 sound and mouth is inside the receptive field, so ``offset`` is a given number (0 by
 default), not cross-validated.
@@ -42,7 +46,7 @@ from lipsync.errors import InputError
 from lipsync.models import convnet
 from lipsync.models.base import MouthModel, check_training, normalize_weights
 from lipsync.models.context import frame_features, window_offsets
-from lipsync.models.postfilter import check_closure, close_lips, closed_pose
+from lipsync.models.postfilter import check_closure, close_lips, closed_pose, scale_spread, spread_scale
 from lipsync.phone_features import context_size
 
 _NETS = ("net", "phone_net")
@@ -76,8 +80,11 @@ class SequenceModel(MouthModel):
     epochs, check_every : int
         Passes over the training clips, and epochs between validation checks.
     validation_every : int
-        Every this-many-th training clip is held out to measure the validation curve (0:
-        none; all clips train).
+        Every this-many-th training clip is held out to measure the validation curve and
+        the spread factors (0: none; all clips train).
+    variance_scaling : bool
+        Scale the output's deviations from the training mean to the real weights' spread
+        (module docstring).
     closure : float in [0, 1]
         Blend toward the closed pose over every /p b m/ (0: off).
     offset : float
@@ -92,6 +99,11 @@ class SequenceModel(MouthModel):
     net_, phone_net_ : dict of str -> ndarray
         The trained parameters of the full and of the phone-only network.
     offset_ : float
+    spread_mean_ : ndarray, (K,)
+        Training mean of the real weights (the centre of the variance scaling).
+    spread_scale_, phone_spread_scale_ : ndarray, (K,)
+        Per-weight spread factors of the two networks (ones without ``variance_scaling``
+        or without validation clips).
     closed_pose_ : ndarray, (K,)
         Mean real weights at the middle of the training clips' bilabials (NaN: none).
     cv_results_ : dict
@@ -105,8 +117,8 @@ class SequenceModel(MouthModel):
 
     def __init__(self, audio=True, audio_window=(-0.02, 0.02), audio_step=0.02, n_mels=40, hidden=128,
                  dilations=(1, 2, 4, 8), dropout=0.2, learning_rate=2e-3, weight_decay=1e-4, weight_loss=1.0,
-                 batch_clips=32, epochs=300, check_every=20, validation_every=10, closure=1.0, offset=0.0,
-                 random_state=0):
+                 batch_clips=32, epochs=300, check_every=20, validation_every=10, variance_scaling=True,
+                 closure=1.0, offset=0.0, random_state=0):
         self.audio = audio
         self.audio_window = audio_window
         self.audio_step = audio_step
@@ -121,6 +133,7 @@ class SequenceModel(MouthModel):
         self.epochs = epochs
         self.check_every = check_every
         self.validation_every = validation_every
+        self.variance_scaling = variance_scaling
         self.closure = closure
         self.offset = offset
         self.random_state = random_state
@@ -153,6 +166,8 @@ class SequenceModel(MouthModel):
         if not self.learning_rate > 0 or self.weight_decay < 0 or self.weight_loss < 0:
             raise InputError(f"learning_rate must be > 0, weight_decay and weight_loss >= 0, got "
                              f"{self.learning_rate}, {self.weight_decay}, {self.weight_loss}")
+        if not isinstance(self.variance_scaling, (bool, np.bool_)):
+            raise InputError(f"variance_scaling must be true or false, got {self.variance_scaling!r}")
         check_closure(self.closure)
         self._audio_offsets()
 
@@ -198,12 +213,22 @@ class SequenceModel(MouthModel):
         self.net_, curve = self._train(Z, W, valid, dev, factor, bias)
         self.cv_results_ = {"loss": "weights" if metric is None else "lip mm2", "epoch": curve[0],
                             "validation_loss": curve[1], "phone_validation_loss": None}
+        columns = context_size(1)                # the phone columns come first
         if self.audio:
-            columns = context_size(1)            # the phone columns come first
             self.phone_net_, phone_curve = self._train([z[:, :columns] for z in Z], W, valid, dev, factor, bias)
             self.cv_results_["phone_validation_loss"] = phone_curve[1]
         else:
             self.phone_net_ = self.net_
+        real = [w for _, _, w, _ in data]
+        self.spread_mean_ = np.nanmean(np.vstack(real), axis=0)
+        self.spread_scale_ = self.phone_spread_scale_ = np.ones(K)
+        if self.variance_scaling and dev.any():
+            held = np.flatnonzero(dev)
+            self.spread_scale_ = spread_scale([real[i] for i in held],
+                                              [self._network(self.net_, Z[i]) for i in held], self.spread_mean_)
+            self.phone_spread_scale_ = (spread_scale([real[i] for i in held],
+                                                     [self._network(self.phone_net_, Z[i][:, :columns]) for i in held],
+                                                     self.spread_mean_) if self.audio else self.spread_scale_)
         pose = closed_pose([line for line, *_ in data], [(t - self.offset_, w) for _, t, w, _ in data])
         self.closed_pose_ = np.full(K, np.nan) if pose is None else pose
         self.n_weights_, self.n_clips_ = K, n
@@ -268,13 +293,16 @@ class SequenceModel(MouthModel):
         return {k: np.asarray(p) for k, p in params.items()}, (done, losses)
 
     # ------------------------------------------------------------------ prediction
+    def _network(self, net, Z):
+        """(T, K) output of ``net`` for one line's standardised (T, F) features."""
+        return convnet.forward(np, net, Z[None], np.ones((1, len(Z), 1)), tuple(int(d) for d in self.dilations))[0]
+
     def _predict(self, line, times):
         use_audio = self.audio and line.audio is not None
-        net = self.net_ if use_audio else self.phone_net_
+        net, spread = (self.net_, self.spread_scale_) if use_audio else (self.phone_net_, self.phone_spread_scale_)
         X = self._features(line, times, use_audio)
         n = X.shape[1]
-        Z = (X - self.mean_[:n]) / self.scale_[:n]
-        W = convnet.forward(np, net, Z[None], np.ones((1, len(Z), 1)), tuple(int(d) for d in self.dilations))[0]
+        W = scale_spread(self._network(net, (X - self.mean_[:n]) / self.scale_[:n]), self.spread_mean_, spread)
         if np.isfinite(self.closed_pose_).all():
             W = close_lips(W, line.phones, times, self.closed_pose_, self.closure)
         return normalize_weights(W)
@@ -282,7 +310,8 @@ class SequenceModel(MouthModel):
     def learned_state(self):
         """Arrays and values that :func:`lipsync.models.save_model` stores."""
         state = {name: getattr(self, name) for name in (
-            "offset_", "mean_", "scale_", "closed_pose_", "cv_results_", "n_weights_", "n_clips_")}
+            "offset_", "mean_", "scale_", "spread_mean_", "spread_scale_", "phone_spread_scale_", "closed_pose_",
+            "cv_results_", "n_weights_", "n_clips_")}
         for net in _NETS:
             state.update({f"{net}__{k}": v for k, v in getattr(self, f"{net}_").items()})
         return state

@@ -254,6 +254,11 @@ properties:
             type: integer
             minimum: 1
             description: passes over the training clips (in mini-batches of clips); the final parameters are kept
+          variance_scaling:
+            type: boolean
+            description: >-
+              scale the output's deviations from the training mean to the spread of the real
+              weights (measured on the validation clips; off without them)
           closure:
             type: number
             minimum: 0
