@@ -13,5 +13,9 @@ keyshapes:
   # library default gives about 20 key-shapes (63 with 7)
   preference_factor: 30
 characters: [performer, characters/ict_facekit]
+synthesis:
+  # GRID's video rate: the held-out lines' previews then show the real clip frame for frame,
+  # and the evaluation reads the animation at the clip's own frames without resampling
+  fps: 25
 utterances:
   sheet: grid_utterances.tsv     # the 20 held-out clips' audio and transcripts
