@@ -9,6 +9,8 @@ import io
 
 import numpy as np
 
+_RMSE = "CV weight RMSE"
+
 # colours of the methods in the opening plot; models first, baselines dashed
 _STYLE = {"tracked": ("#000000", "-", 2.2), "sequence": ("#ff7f0e", "-", 1.9), "context": ("#d62728", "-", 1.8),
           "ezzat": ("#1f77b4", "-", 1.6),
@@ -55,28 +57,29 @@ def plot_cv(description):
     from matplotlib.figure import Figure
 
     cv = description.get("cv_results") or {}
+    # (x label, x, y, log x, title, y label, index of the chosen point or None for the lowest)
     curves = []
     if description["kind"] == "ezzat" and cv.get("rmse"):
         rmse = np.array(cv["rmse"], dtype=float)  # offsets × λ
         o = int(np.nanargmin(np.nanmin(rmse, axis=1)))
         l_ = int(np.nanargmin(rmse[o]))
-        curves.append(("λ", cv["lam"], rmse[o], True, f"at offset {cv['offset'][o]:+.3f} s"))
+        curves.append(("λ", cv["lam"], rmse[o], True, f"at offset {cv['offset'][o]:+.3f} s", _RMSE, None))
         if len(cv["offset"]) > 1:
-            curves.append(("offset (s)", cv["offset"], rmse[:, l_], False, f"at λ {cv['lam'][l_]:.3g}"))
+            curves.append(("offset (s)", cv["offset"], rmse[:, l_], False, f"at λ {cv['lam'][l_]:.3g}", _RMSE, None))
     if description["kind"] == "context":
         if "alpha" in cv:
             a = cv["alpha"]
             rmse = np.array(a["rmse"], dtype=float)  # smoothing × α
             s = int(np.nanargmin(np.nanmin(rmse, axis=1)))
-            curves.append(("ridge α", a["alpha"], rmse[s], True, f"smoothing {a['smoothing'][s]:g} s"))
+            curves.append(("ridge α", a["alpha"], rmse[s], True, f"smoothing {a['smoothing'][s]:g} s", _RMSE, None))
             if a.get("phone_rmse") is not None:
                 curves.append(("ridge α (phones only)", a["alpha"], np.array(a["phone_rmse"], dtype=float)[s], True,
-                               "the fit for lines without audio"))
+                               "the fit for lines without audio", _RMSE, None))
         if "offset" in cv:
             o = cv["offset"]
             rmse = np.array(o["rmse"], dtype=float)  # offset × smoothing
             s = int(np.nanargmin(np.nanmin(rmse, axis=0)))
-            curves.append(("offset (s)", o["offset"], rmse[:, s], False, f"at α {o['alpha']:.3g}"))
+            curves.append(("offset (s)", o["offset"], rmse[:, s], False, f"at α {o['alpha']:.3g}", _RMSE, None))
     if description["kind"] == "sequence" and cv.get("epoch"):
         unit = "validation lip error (mm²)" if cv.get("loss") == "lip mm2" else "validation weight error"
         # the final parameters are kept: the last point is the chosen one
@@ -88,15 +91,15 @@ def plot_cv(description):
     if not curves:
         return None
     fig = Figure(figsize=(3.6 * len(curves), 2.8), dpi=100)
-    for i, (name, x, y, log, note, *extra) in enumerate(curves):
+    for i, (name, x, y, log, note, unit, best) in enumerate(curves):
         ax = fig.add_subplot(1, len(curves), i + 1)
         ax.plot(x, y, "o-", color="#2456a6", ms=3)
-        best = extra[1] if len(extra) > 1 else int(np.nanargmin(y))
+        best = int(np.nanargmin(y)) if best is None else best
         ax.plot([x[best]], [y[best]], "o", color="#d62728", ms=6)
         if log:
             ax.set_xscale("log")
         ax.set_xlabel(name)
-        ax.set_ylabel(extra[0] if extra else "CV weight RMSE")
+        ax.set_ylabel(unit)
         ax.set_title(note, fontsize=8)
     what = ("validation loss while training, on training clips held out of it" if description["kind"] == "sequence"
             else "cross-validation over training clips")

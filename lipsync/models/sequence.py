@@ -209,7 +209,9 @@ class SequenceModel(MouthModel):
         n, every = len(data), int(self.validation_every)
         # fewer clips than validation_every: none held out, no curve
         dev = (np.arange(n) % every == every - 1) if every else np.zeros(n, bool)
-        bias = np.log(np.nanmean(np.vstack([w for _, _, w, _ in data]), axis=0) + 1e-3)
+        real = [w for _, _, w, _ in data]
+        self.spread_mean_ = np.nanmean(np.vstack(real), axis=0)
+        bias = np.log(self.spread_mean_ + 1e-3)
         self.net_, curve = self._train(Z, W, valid, dev, factor, bias)
         self.cv_results_ = {"loss": "weights" if metric is None else "lip mm2", "epoch": curve[0],
                             "validation_loss": curve[1], "phone_validation_loss": None}
@@ -219,16 +221,16 @@ class SequenceModel(MouthModel):
             self.cv_results_["phone_validation_loss"] = phone_curve[1]
         else:
             self.phone_net_ = self.net_
-        real = [w for _, _, w, _ in data]
-        self.spread_mean_ = np.nanmean(np.vstack(real), axis=0)
         self.spread_scale_ = self.phone_spread_scale_ = np.ones(K)
         if self.variance_scaling and dev.any():
             held = np.flatnonzero(dev)
-            self.spread_scale_ = spread_scale([real[i] for i in held],
-                                              [self._network(self.net_, Z[i]) for i in held], self.spread_mean_)
-            self.phone_spread_scale_ = (spread_scale([real[i] for i in held],
-                                                     [self._network(self.phone_net_, Z[i][:, :columns]) for i in held],
-                                                     self.spread_mean_) if self.audio else self.spread_scale_)
+
+            def factors(net, n_columns):
+                predicted = [self._network(net, Z[i][:, :n_columns]) for i in held]
+                return spread_scale([real[i] for i in held], predicted, self.spread_mean_)
+
+            self.spread_scale_ = factors(self.net_, None)
+            self.phone_spread_scale_ = factors(self.phone_net_, columns) if self.audio else self.spread_scale_
         pose = closed_pose([line for line, *_ in data], [(t - self.offset_, w) for _, t, w, _ in data])
         self.closed_pose_ = np.full(K, np.nan) if pose is None else pose
         self.n_weights_, self.n_clips_ = K, n
